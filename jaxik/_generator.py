@@ -1,0 +1,102 @@
+"""The q7 generator: the seed's relay rule of fig. 7, as an ``init``/``update`` pair.
+
+MODEL.md, "The q7 generator": at step k with base ``q7_k``,
+1. solve the IK and compute ``J = J(q7_k)``, ``J+ = J(q7_k + Δq7)``, ``J− = J(q7_k − Δq7)``;
+2. ``J ≤ J_th``: hover, ``q7_{k+1} = q7_k``;
+3. else if ``min(J+, J−) < J``: move towards the smaller, ``q7_{k+1} = q7_k ± q̇7*·dt``;
+4. else: dead end, the operation stops at step k.
+
+Readings that MODEL.md leaves open, decided here:
+- the program emitted at step k is ``IK(pose_k, q7_k)``; if that pose is out of reach
+  there is no program to emit, so the run stops at k with reason "unreachable" (with the
+  generator on or off) and step k is not emitted. At a dead end step k is emitted;
+- a tie ``J+ == J−`` moves towards +x;
+- after a stop the generator holds: nothing more is emitted, q7 stays.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from ._indicators import combine, indicators
+from ._kinematics import ik
+from ._params import ArmParams, GeneratorParams, cast_floats
+
+STOP_NONE, STOP_DEAD_END, STOP_UNREACHABLE = 0, 1, 2
+STOP_REASONS = ("none", "dead end", "unreachable")
+
+
+class Pose(NamedTuple):
+    """A desired pose of the tool in ``Oxyz``: the program point and orientation."""
+
+    r: Float[Array, "3"]
+    a: Float[Array, "3"]
+    b: Float[Array, "3"]
+
+
+class GeneratorState(NamedTuple):
+    q7: Float[Array, ""]
+    stopped: Bool[Array, ""]
+
+
+class GeneratorOutput(NamedTuple):
+    """What the generator decided at one step."""
+
+    q: Float[Array, "6"]  # program q1..q6 at q7_k (NaN where unreachable)
+    q7: Float[Array, ""]  # program q7_k
+    reachable: Bool[Array, ""]
+    J: Float[Array, "6"]  # J1..J6 at q7_k
+    J_total: Float[Array, ""]  # J = max over enabled (+inf if unreachable)
+    J_plus: Float[Array, ""]
+    J_minus: Float[Array, ""]
+    direction: Int[Array, ""]  # -1, 0 (hover) or +1: the move towards q7_{k+1}
+    emitted: Bool[Array, ""]  # the program of this step was issued to the drives
+    stop_reason: Int[Array, ""]  # STOP_* raised at this step (0 if none)
+    stopped: Bool[Array, ""]  # True from the stop step on
+
+
+def init(q7: Float[Array, ""] | float = 0.0, dtype=jnp.float32) -> GeneratorState:
+    """The generator's state at the start of a run: base at ``q7``, not stopped."""
+    return GeneratorState(q7=jnp.asarray(q7, dtype), stopped=jnp.asarray(False))
+
+
+def probe(pose: Pose, q7, arm: ArmParams, gen: GeneratorParams):
+    """IK and indicators at one base position: ``(q, reachable, J1..J6, J)``."""
+    q, ok = ik(pose.r, pose.a, pose.b, q7, arm)
+    J = indicators(q, pose.r, pose.a, q7, arm)
+    return q, ok, J, combine(J, gen.indicators, ok)
+
+
+def update(
+    state: GeneratorState, pose: Pose, arm: ArmParams, gen: GeneratorParams, dt
+) -> tuple[GeneratorState, GeneratorOutput]:
+    """One step of the relay rule for one pose and one setting."""
+    dtype = state.q7.dtype
+    gen = cast_floats(gen, dtype)
+    q7 = state.q7
+    q, ok, J, Jt = probe(pose, q7, arm, gen)
+    _, _, _, Jp = probe(pose, q7 + gen.dq7, arm, gen)
+    _, _, _, Jm = probe(pose, q7 - gen.dq7, arm, gen)
+
+    over = Jt > gen.J_th
+    better = jnp.minimum(Jp, Jm) < Jt
+    active = gen.enabled & ~state.stopped
+    move = active & ok & over & better
+    direction = jnp.where(move, jnp.where(Jp <= Jm, 1, -1), 0).astype(jnp.int32)
+    dead_end = active & ok & over & ~better
+    unreachable = ~state.stopped & ~ok
+    stop_reason = jnp.where(
+        unreachable, STOP_UNREACHABLE, jnp.where(dead_end, STOP_DEAD_END, STOP_NONE)
+    ).astype(jnp.int32)
+    stopped = state.stopped | (stop_reason != STOP_NONE)
+    emitted = ~state.stopped & ok
+
+    new_q7 = q7 + direction.astype(dtype) * gen.q7_dot * jnp.asarray(dt, dtype)
+    out = GeneratorOutput(
+        q=q, q7=q7, reachable=ok, J=J, J_total=Jt, J_plus=Jp, J_minus=Jm,
+        direction=direction, emitted=emitted, stop_reason=stop_reason, stopped=stopped,
+    )
+    return GeneratorState(q7=new_q7, stopped=stopped), out

@@ -1,0 +1,124 @@
+"""One trajectory, one setting, full histories: ``jaxik.simulate``."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from . import _step
+from ._generator import Pose
+from ._metrics import Metrics
+from ._params import ArmParams, DriveParams, GeneratorParams, MetricParams, Settings
+from ._trajectory import Trajectory
+
+
+class Run(NamedTuple):
+    """Histories of one run (leading axis: time) and its summary ``metrics``.
+
+    ``q``/``q7`` are the program emitted at each step; after a stop they hold the last
+    emitted program (NaN if nothing was ever emitted). ``q_act``/``r_act`` are what the
+    rate-limited drives reached (MODEL.md reading in :mod:`jaxik._metrics`).
+    """
+
+    t: Float[Array, "T"]
+    q: Float[Array, "T 6"]
+    q7: Float[Array, "T"]
+    J: Float[Array, "T 6"]
+    J_total: Float[Array, "T"]
+    J_plus: Float[Array, "T"]
+    J_minus: Float[Array, "T"]
+    direction: Int[Array, "T"]
+    reachable: Bool[Array, "T"]
+    emitted: Bool[Array, "T"]
+    stopped: Bool[Array, "T"]
+    stop_reason_at: Int[Array, "T"]
+    q_act: Float[Array, "T 7"]
+    r_act: Float[Array, "T 3"]
+    contour_error: Float[Array, "T"]
+    orientation_error: Float[Array, "T"]
+    metrics: Metrics
+
+    def summary(self) -> dict:
+        """The summary metrics as plain Python / NumPy values."""
+        import numpy as np
+
+        return {k: np.asarray(v).tolist() for k, v in self.metrics._asdict().items()}
+
+
+@jax.jit
+def _simulate(traj: Trajectory, settings: Settings, q7_0) -> Run:
+    dtype = traj.r.dtype
+    dt = traj.t[1] - traj.t[0]
+    s_all = traj.arc_length.astype(dtype)
+    T = traj.t.shape[0]
+
+    def body(c, xs):
+        carry, last_q = c
+        r, a, b, s, t, k = xs
+        carry, out, drive = _step.step(carry, Pose(r, a, b), s, t, k, settings, dt)
+        last_q = jnp.where(out.emitted, out.q, last_q)
+        hist = (last_q, out, drive)
+        return (carry, last_q), hist
+
+    carry0 = (_step.init(dtype, q7_0), jnp.full(6, jnp.nan, dtype))
+    xs = (traj.r, traj.a, traj.b, s_all, traj.t, jnp.arange(T, dtype=jnp.int32))
+    (carry, _), (q_hist, out, drive) = jax.lax.scan(body, carry0, xs)
+    # q7 after a stop holds its last emitted value.
+    last_k = jnp.maximum(carry.metrics.n_emitted - 1, 0)
+    q7_hist = jnp.where(out.stopped & ~out.emitted, out.q7[last_k], out.q7)
+    metrics = _step.finish(carry, s_all[-1], traj.t[-1], dt)
+    return Run(
+        t=traj.t, q=q_hist, q7=q7_hist, J=out.J, J_total=out.J_total, J_plus=out.J_plus,
+        J_minus=out.J_minus, direction=out.direction, reachable=out.reachable,
+        emitted=out.emitted, stopped=out.stopped, stop_reason_at=out.stop_reason,
+        q_act=drive.q_act, r_act=drive.r_act, contour_error=drive.contour_error,
+        orientation_error=drive.orientation_error, metrics=metrics,
+    )
+
+
+def _check_type(name, value, cls):
+    if not isinstance(value, cls):
+        raise ValueError(f"{name} must be a jaxik.{cls.__name__}, got {type(value).__name__}")
+
+
+def simulate(
+    traj: Trajectory,
+    arm: ArmParams | None = None,
+    gen: GeneratorParams | None = None,
+    drive: DriveParams | None = None,
+    metric: MetricParams | None = None,
+    q7_0: float = 0.0,
+) -> Run:
+    """Run the generator (or the fixed base, ``gen.enabled = False``) along one trajectory.
+
+    Args:
+        traj: one sampled path (no batch axis); ``dt`` is its sampling step.
+        arm, gen, drive, metric: parameters (seed defaults when omitted).
+        q7_0: the vehicle's start position.
+
+    Returns:
+        A :class:`Run` with full histories and summary ``metrics``.
+    """
+    arm = ArmParams() if arm is None else arm
+    gen = GeneratorParams() if gen is None else gen
+    drive = DriveParams() if drive is None else drive
+    metric = MetricParams() if metric is None else metric
+    _check_type("traj", traj, Trajectory)
+    for name, value, cls in (("arm", arm, ArmParams), ("gen", gen, GeneratorParams),
+                             ("drive", drive, DriveParams), ("metric", metric, MetricParams)):
+        _check_type(name, value, cls)
+    if jnp.ndim(traj.t) != 1:
+        raise ValueError(f"simulate takes one trajectory: traj.t must be 1-D, got shape {jnp.shape(traj.t)}")
+    import numpy as np
+
+    if not np.isfinite(q7_0):
+        raise ValueError(f"q7_0 must be finite, got {q7_0!r}")
+    r = jnp.asarray(traj.r)
+    dtype = r.dtype if jnp.issubdtype(r.dtype, jnp.floating) else jnp.float32
+    cast = lambda x: None if x is None else jnp.asarray(x, dtype)  # noqa: E731
+    traj = Trajectory(t=cast(traj.t), r=cast(traj.r), a=cast(traj.a), b=cast(traj.b), s=cast(traj.s))
+    settings = Settings(arm=arm, gen=gen, drive=drive, metric=metric)
+    return _simulate(traj, settings, jnp.asarray(q7_0, dtype))
