@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
@@ -77,9 +78,12 @@ def update(
     dtype = state.q7.dtype
     gen = cast_floats(gen, dtype)
     q7 = state.q7
-    q, ok, J, Jt = probe(pose, q7, arm, gen)
-    _, _, _, Jp = probe(pose, q7 + gen.dq7, arm, gen)
-    _, _, _, Jm = probe(pose, q7 - gen.dq7, arm, gen)
+    # The three probes q7, q7 + Δq7, q7 − Δq7 as one batch of three: one IK in the
+    # compiled program instead of three copies.
+    q7s = jnp.stack([q7, q7 + gen.dq7, q7 - gen.dq7])
+    qs, oks, Js, Jts = jax.vmap(lambda x: probe(pose, x, arm, gen))(q7s)
+    q, ok, J, Jt = qs[0], oks[0], Js[0], Jts[0]
+    Jp, Jm = Jts[1], Jts[2]
 
     over = Jt > gen.J_th
     better = jnp.minimum(Jp, Jm) < Jt

@@ -40,16 +40,24 @@ def _sign(x):
     return jnp.where(x >= 0, 1.0, -1.0).astype(x.dtype)
 
 
-def _rot(axis: int, angle):
+def _turn(R, axis: int, angle):
+    """``R · R_axis(angle)`` with ``R`` as its three columns: a local rotation costs six
+    multiply-adds per column pair (a batched 3x3 matmul is a slow library call on CPU)."""
     c, s = jnp.cos(angle), jnp.sin(angle)
-    o, z = jnp.ones_like(c), jnp.zeros_like(c)
+    x, y, z = R
     if axis == 0:
-        rows = ((o, z, z), (z, c, -s), (z, s, c))
-    elif axis == 1:
-        rows = ((c, z, s), (z, o, z), (-s, z, c))
-    else:
-        rows = ((c, -s, z), (s, c, z), (z, z, o))
-    return jnp.stack([jnp.stack(r) for r in rows])
+        return (x, c * y + s * z, c * z - s * y)
+    if axis == 1:
+        return (c * x - s * z, y, s * x + c * z)
+    return (c * x + s * y, c * y - s * x, z)
+
+
+def _dot(u, v):
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+
+
+def _cross(u, v):
+    return jnp.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
 
 
 def _chain(q, q7, arm: ArmParams):
@@ -59,13 +67,15 @@ def _chain(q, q7, arm: ArmParams):
     z = jnp.zeros((), dtype)
     base = jnp.stack([q7, z, z])
     shoulder = base + jnp.stack([z, z, arm.L1])
-    R = _rot(2, q[0]) @ _rot(0, q[1])
-    elbow = shoulder + R[:, 1] * arm.L2
-    R = R @ _rot(0, q[2])
-    wrist = elbow + R[:, 1] * arm.L3
-    R = R @ _rot(1, q[3]) @ _rot(2, q[4])
-    tool = wrist + R[:, 1] * arm.L4
-    R = R @ _rot(1, q[5])
+    o = jnp.ones((), dtype)
+    R = (jnp.stack([o, z, z]), jnp.stack([z, o, z]), jnp.stack([z, z, o]))
+    R = _turn(_turn(R, 2, q[0]), 0, q[1])
+    elbow = shoulder + R[1] * arm.L2
+    R = _turn(R, 0, q[2])
+    wrist = elbow + R[1] * arm.L3
+    R = _turn(_turn(R, 1, q[3]), 2, q[4])
+    tool = wrist + R[1] * arm.L4
+    R = _turn(R, 1, q[5])
     return jnp.stack([base, shoulder, elbow, wrist, tool]), R
 
 
@@ -80,7 +90,7 @@ def fk(
     q = jnp.asarray(q)
     q7 = jnp.asarray(q7, q.dtype)
     points, R = _chain(q, q7, arm)
-    return points[4], R[:, 1], R[:, 2]
+    return points[4], R[1], R[2]
 
 
 def joint_points(q: Float[Array, "6"], q7: Float[Array, ""], arm: ArmParams) -> Float[Array, "5 3"]:
@@ -121,40 +131,63 @@ def ik(
     wy = r[1] - arm.L4 * ay
     wz = r[2] - arm.L4 * az
 
+    # Every sine and cosine below is formed algebraically from the quantities whose
+    # angles formula (2) takes, so the IK costs six atan2 and no sin/cos; each angle is
+    # then atan2 of its own (sin, cos), which lands in (-π, π] with no wrapping and is
+    # equal to the MODEL.md forms (wrap(arcsin(.) - atan2(.)), φ - q2, ±arccos(.)).
+    rho = jnp.hypot(wx, wy)
+    on_axis = rho == 0  # first singular position: q1 = atan2(0, 0) = 0
+    s1 = jnp.where(on_axis, 0, -wx / jnp.where(on_axis, 1, rho))
+    c1 = jnp.where(on_axis, 1, wy / jnp.where(on_axis, 1, rho))
     q1 = fm.atan2(-wx, wy)
+
     # f1 = (W_z - L1)/L3 (the seed's r_x is a misprint), f3 = hypot(W_x, W_y)/L3.
     f1 = (wz - arm.L1) / arm.L3
     f2 = -arm.L2 / arm.L3
-    f3 = jnp.hypot(wx, wy) / arm.L3
+    f3 = rho / arm.L3
     g1 = 2 * f1 * f2
     g2 = 2 * f2 * f3
     g3 = 1 - f1 * f1 - f2 * f2 - f3 * f3
     h = jnp.hypot(g1, g2)
-    ratio = g3 / jnp.where(h > 0, h, 1)
+    h_safe = jnp.where(h > 0, h, 1)
+    ratio = g3 / h_safe
     reachable = (h > 0) & (jnp.abs(ratio) <= 1 + reach_tolerance(dtype))
     ratio = jnp.clip(ratio, -1, 1)
 
-    q2 = wrap(fm.arcsin(ratio) - fm.atan2(g2, g1))
-    s2, c2 = jnp.sin(q2), jnp.cos(q2)
-    phi = fm.atan2(f1 + f2 * s2, f3 + f2 * c2)  # φ = q2 + q3
-    q3 = wrap(phi - q2)
-    sp, cp = jnp.sin(phi), jnp.cos(phi)
-    s1, c1 = jnp.sin(q1), jnp.cos(q1)
+    # q2 = arcsin(ratio) - ψ with ψ = atan2(g2, g1): its sine and cosine by subtraction.
+    cos_psi, sin_psi = g1 / h_safe, g2 / h_safe
+    root = jnp.sqrt((1 - ratio) * (1 + ratio))
+    s2 = ratio * cos_psi - root * sin_psi
+    c2 = root * cos_psi + ratio * sin_psi
+    q2 = fm.atan2(s2, c2)
+    # φ = q2 + q3 = atan2(f1 + f2 sin q2, f3 + f2 cos q2).
+    sp_, cp_ = f1 + f2 * s2, f3 + f2 * c2
+    n_phi = jnp.hypot(sp_, cp_)
+    n_phi = jnp.where(n_phi > 0, n_phi, 1)
+    sp, cp = sp_ / n_phi, cp_ / n_phi
+    q3 = fm.atan2(sp * c2 - cp * s2, cp * c2 + sp * s2)
 
-    alpha = wrap(fm.atan2(-ax, ay) - q1)
-    s_alpha = _sign(alpha)
-    c5 = -ax * s1 * cp + ay * c1 * cp + az * sp
-    q5 = s_alpha * fm.arccos(jnp.clip(c5, -1, 1))
-    sin5 = jnp.sin(q5)
-    k = az - sp * jnp.cos(q5)
-    singular = jnp.abs(sin5) < SIN_Q5_EPS  # third singular position: q4 = 0, q6 takes the roll
-    u = (-ax * c1 - ay * s1) / jnp.where(singular, 1, sin5)
-    q4 = jnp.where(singular, 0, s_alpha * _sign(k * cp) * fm.arccos(jnp.clip(u, -1, 1)))
+    # sign(α), α = wrap(atan2(-a_x, a_y) - q1): the sign of sin α · |a_xy|, which is
+    # the numerator of q4's ratio. Equal to the sign of the wrapped α everywhere (α = π
+    # wraps to +π); for a vertical a (α undefined) it gives sign(0) = +1.
+    num4 = -ax * c1 - ay * s1
+    s_alpha = _sign(num4)
+    c5 = jnp.clip(-ax * s1 * cp + ay * c1 * cp + az * sp, -1, 1)
+    abs_sin5 = jnp.sqrt((1 - c5) * (1 + c5))
+    q5 = s_alpha * fm.atan2(abs_sin5, c5)  # sign(α) arccos(c5)
+    sin5 = s_alpha * abs_sin5
+    k = az - sp * c5
+    singular = abs_sin5 < SIN_Q5_EPS  # third singular position: q4 = 0, q6 takes the roll
+    u = jnp.clip(num4 / jnp.where(singular, 1, sin5), -1, 1)
+    s_4 = s_alpha * _sign(k * cp)
+    c4 = jnp.where(singular, 1, u)
+    s4 = jnp.where(singular, 0, s_4 * jnp.sqrt((1 - u) * (1 + u)))
+    q4 = fm.atan2(s4, c4)  # sign(α) sign(k cos φ) arccos(u), or 0 where singular
 
-    s4, c4 = jnp.sin(q4), jnp.cos(q4)
     c = jnp.stack([c1 * s4 + s1 * sp * c4, s1 * s4 - c1 * sp * c4, cp * c4])  # joint-5 axis e5
-    beta = jnp.dot(jnp.cross(c, b), a)  # full triple product (MODEL.md)
-    q6 = _sign(beta) * fm.arccos(jnp.clip(jnp.dot(b, c), -1, 1))
+    beta = _dot(_cross(c, b), a)  # full triple product (MODEL.md)
+    c6 = jnp.clip(_dot(b, c), -1, 1)
+    q6 = _sign(beta) * fm.atan2(jnp.sqrt((1 - c6) * (1 + c6)), c6)  # sign(β) arccos(b·c)
 
     q = jnp.stack([q1, q2, q3, q4, q5, q6])
     return jnp.where(reachable, q, jnp.nan), reachable

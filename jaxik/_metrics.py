@@ -59,13 +59,17 @@ class MetricState(NamedTuple):
     orientation_max: Float[Array, ""]
 
 
-class DriveSample(NamedTuple):
-    """The drive model at one step (for histories and recordings)."""
+class StepSample(NamedTuple):
+    """What one step contributed (for histories, event logs and recordings)."""
 
     q_act: Float[Array, "7"]  # q1..q6, q7 as the drives reached them
     r_act: Float[Array, "3"]  # the tool point actually drawn
     contour_error: Float[Array, ""]
     orientation_error: Float[Array, ""]
+    jump: Bool[Array, "6"]  # this step is a jump of joint i
+    reversal: Bool[Array, "6"]  # this step reverses joint i's direction
+    violation: Bool[Array, "7"]  # |q_i| >= q_i,max at this step
+    limit_entry: Bool[Array, "7"]  # a violation that the previous step did not have
 
 
 class Metrics(NamedTuple):
@@ -126,7 +130,7 @@ def update(
     drive: DriveParams,
     metric: MetricParams,
     dt,
-) -> tuple[MetricState, DriveSample]:
+) -> tuple[MetricState, StepSample]:
     """Fold one step of the generator's output into the running metrics."""
     dtype = state.contour_max.dtype
     drive, metric, arm = (cast_floats(x, dtype) for x in (drive, metric, arm))
@@ -138,7 +142,8 @@ def update(
     dq = q_full - state.prev_q
     speed = jnp.abs(dq) / dt
 
-    jumps = state.jumps + (has_prev & (speed[:6] > metric.jump_speed))
+    jump = has_prev & (speed[:6] > metric.jump_speed)
+    jumps = state.jumps + jump
     d = jnp.where(has_prev, _isign(dq[:6], metric.reversal_band * dt), 0)
     rev = (d != 0) & (state.last_dir != 0) & (d != state.last_dir)
     reversals = state.reversals + rev
@@ -149,7 +154,8 @@ def update(
     ratio = jnp.abs(q_full) / limits
     viol = e & (ratio >= 1)
     limit_steps = state.limit_steps + viol
-    limit_entries = state.limit_entries + (viol & ~state.prev_violation)
+    entry = viol & ~state.prev_violation
+    limit_entries = state.limit_entries + entry
     max_limit_ratio = jnp.where(e, jnp.maximum(state.max_limit_ratio, ratio), state.max_limit_ratio)
 
     above_steps = state.above_steps + (e & (out.J > J_th))
@@ -167,8 +173,9 @@ def update(
     stepped = state.q_act + jnp.clip(q_full - state.q_act, -lim, lim)
     q_act = jnp.where(first, q_full, jnp.where(e, stepped, state.q_act))
     r_act, a_act, _ = fk(q_act[:6], q_act[6], arm)
-    err = jnp.linalg.norm(r_act - r_des)
-    ori = 2 * jnp.arcsin(jnp.clip(jnp.linalg.norm(a_act - a_des) / 2, 0, 1))
+    d_r, d_a = r_act - r_des, a_act - a_des
+    err = jnp.sqrt(d_r[0] ** 2 + d_r[1] ** 2 + d_r[2] ** 2)
+    ori = 2 * jnp.arcsin(jnp.clip(jnp.sqrt(d_a[0] ** 2 + d_a[1] ** 2 + d_a[2] ** 2) / 2, 0, 1))
     err = jnp.where(e, err, 0)
     ori = jnp.where(e, ori, 0)
 
@@ -193,7 +200,10 @@ def update(
         contour_sq_sum=state.contour_sq_sum + err * err,
         orientation_max=jnp.maximum(state.orientation_max, ori),
     )
-    return new, DriveSample(q_act=q_act, r_act=r_act, contour_error=err, orientation_error=ori)
+    return new, StepSample(
+        q_act=q_act, r_act=r_act, contour_error=err, orientation_error=ori,
+        jump=jump, reversal=rev, violation=viol, limit_entry=entry,
+    )
 
 
 def finalize(state: MetricState, s_end: Float[Array, ""], t_end: Float[Array, ""], dt) -> Metrics:

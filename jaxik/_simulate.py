@@ -20,7 +20,8 @@ class Run(NamedTuple):
 
     ``q``/``q7`` are the program emitted at each step; after a stop they hold the last
     emitted program (NaN if nothing was ever emitted). ``q_act``/``r_act`` are what the
-    rate-limited drives reached (MODEL.md reading in :mod:`jaxik._metrics`).
+    rate-limited drives reached; ``jump``, ``reversal``, ``violation`` and ``limit_entry``
+    flag the steps that the summary metrics count (same update, :mod:`jaxik._metrics`).
     """
 
     t: Float[Array, "T"]
@@ -39,6 +40,10 @@ class Run(NamedTuple):
     r_act: Float[Array, "T 3"]
     contour_error: Float[Array, "T"]
     orientation_error: Float[Array, "T"]
+    jump: Bool[Array, "T 6"]
+    reversal: Bool[Array, "T 6"]
+    violation: Bool[Array, "T 7"]
+    limit_entry: Bool[Array, "T 7"]
     metrics: Metrics
 
     def summary(self) -> dict:
@@ -58,14 +63,14 @@ def _simulate(traj: Trajectory, settings: Settings, q7_0) -> Run:
     def body(c, xs):
         carry, last_q = c
         r, a, b, s, t, k = xs
-        carry, out, drive = _step.step(carry, Pose(r, a, b), s, t, k, settings, dt)
+        carry, out, smp = _step.step(carry, Pose(r, a, b), s, t, k, settings, dt)
         last_q = jnp.where(out.emitted, out.q, last_q)
-        hist = (last_q, out, drive)
+        hist = (last_q, out, smp)
         return (carry, last_q), hist
 
     carry0 = (_step.init(dtype, q7_0), jnp.full(6, jnp.nan, dtype))
     xs = (traj.r, traj.a, traj.b, s_all, traj.t, jnp.arange(T, dtype=jnp.int32))
-    (carry, _), (q_hist, out, drive) = jax.lax.scan(body, carry0, xs)
+    (carry, _), (q_hist, out, smp) = jax.lax.scan(body, carry0, xs)
     # q7 after a stop holds its last emitted value.
     last_k = jnp.maximum(carry.metrics.n_emitted - 1, 0)
     q7_hist = jnp.where(out.stopped & ~out.emitted, out.q7[last_k], out.q7)
@@ -74,8 +79,9 @@ def _simulate(traj: Trajectory, settings: Settings, q7_0) -> Run:
         t=traj.t, q=q_hist, q7=q7_hist, J=out.J, J_total=out.J_total, J_plus=out.J_plus,
         J_minus=out.J_minus, direction=out.direction, reachable=out.reachable,
         emitted=out.emitted, stopped=out.stopped, stop_reason_at=out.stop_reason,
-        q_act=drive.q_act, r_act=drive.r_act, contour_error=drive.contour_error,
-        orientation_error=drive.orientation_error, metrics=metrics,
+        q_act=smp.q_act, r_act=smp.r_act, contour_error=smp.contour_error,
+        orientation_error=smp.orientation_error, jump=smp.jump, reversal=smp.reversal,
+        violation=smp.violation, limit_entry=smp.limit_entry, metrics=metrics,
     )
 
 

@@ -27,13 +27,13 @@ def init(dtype, q7_0=0.0) -> Carry:
 
 
 def step(carry: Carry, pose: Pose, s, t, k, settings: Settings, dt):
-    """Advance one time step: returns the new carry, the generator output and the drive sample."""
+    """Advance one time step: returns the new carry, the generator output and the step sample."""
     gen_state, out = generator.update(carry.gen, pose, settings.arm, settings.gen, dt)
-    m_state, drive = metrics.update(
+    m_state, sample = metrics.update(
         carry.metrics, out, pose.r, pose.a, s, k, t, settings.gen.J_th,
         settings.arm, settings.drive, settings.metric, dt,
     )
-    return Carry(gen=gen_state, metrics=m_state), out, drive
+    return Carry(gen=gen_state, metrics=m_state), out, sample
 
 
 def finish(carry: Carry, s_end, t_end, dt) -> metrics.Metrics:

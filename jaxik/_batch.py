@@ -1,0 +1,310 @@
+"""The batch engine: (trajectory, setting) pairs in one jitted, sharded, time-major scan.
+
+Layout (the one place where batching is applied): the per-sample step of
+:mod:`jaxik._step` is ``vmap``-ed over the rows of a chunk, and ``lax.scan``-ned over
+time with the batch inside the loop (time-major), partly unrolled. Each row's path is
+generated from ``(seed, trajectory id)`` inside the kernel and evaluated at every step
+from its compact parameters, so no ``(T, B, ·)`` array ever exists and memory does not
+grow with the number of steps. Chunks of rows are sharded over the local devices
+(one CPU device per core, or the GPUs) with ``shard_map``: rows never interact.
+
+Every chunk has the same padded shape, so rows compute bit-identically whatever the
+chunking, the number of devices or processes.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+from jax.sharding import NamedSharding, PartitionSpec as P
+
+from . import _step
+from ._families import FAMILIES, Paper, SeedLike, Spline, family_from_name, path_keys
+from ._metrics import Metrics
+from ._params import Settings, cast_floats
+from ._paths import Path, arc_length_at, evaluate, sample
+from ._table import metrics_columns, settings_columns
+from ._trajectory import Trajectory
+
+DEFAULT_CHUNK = 4096
+DEFAULT_UNROLL = 8
+
+
+# ---------------------------------------------------------------- devices
+def use_host_devices(n: int | None = None) -> int:
+    """Ask for one CPU device per core (or ``n``) before JAX starts its backends.
+
+    Respects a user's ``XLA_FLAGS`` that already sets a host device count, and does
+    nothing once the backends are running. Returns the number of local devices JAX
+    will have (or has).
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    initialized = jax._src.xla_bridge.backends_are_initialized()  # noqa: SLF001
+    if not initialized and "xla_force_host_platform_device_count" not in flags:
+        jax.config.update("jax_num_cpu_devices", int(n or os.cpu_count() or 1))
+    return jax.local_device_count()
+
+
+# ---------------------------------------------------------------- settings
+def stack_settings(settings: Settings | Sequence[Settings]) -> Settings:
+    """A batched :class:`Settings` (leading axis = setting index) from one or many."""
+    if isinstance(settings, Settings):
+        leaves = jax.tree.leaves(settings)
+        if leaves and np.ndim(settings.gen.J_th) == 1:
+            return settings
+        settings = [settings]
+    settings = list(settings)
+    if not settings:
+        raise ValueError("settings must hold at least one Settings, got an empty sequence")
+    for i, s in enumerate(settings):
+        if not isinstance(s, Settings):
+            raise ValueError(f"settings[{i}] must be a jaxik.Settings, got {type(s).__name__}")
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *settings)
+
+
+def n_settings(settings: Settings) -> int:
+    return int(np.shape(settings.gen.J_th)[0])
+
+
+# ---------------------------------------------------------------- kernel
+def _pair_metrics(paths: Path, settings: Settings, steps: int, dt, unroll: int) -> Metrics:
+    """Metrics of row i = path i under setting i (batched pytrees, leading axis B)."""
+    dtype = paths.orientation.a0.dtype
+    settings = cast_floats(settings, dtype)
+    dt = jnp.asarray(dt, dtype)
+    batch = paths.orientation.angle.shape[0]
+    carry0 = jax.vmap(lambda _: _step.init(dtype))(jnp.arange(batch))
+
+    def one(carry, path, st, k, t):
+        s = arc_length_at(path, t, st.tool_speed)
+        carry, _, _ = _step.step(carry, evaluate(path, s), s, t, k, st, dt)
+        return carry
+
+    def body(carry, k):
+        t = k.astype(dtype) * dt
+        return jax.vmap(one, in_axes=(0, 0, 0, None, None))(carry, paths, settings, k, t), None
+
+    carry, _ = jax.lax.scan(body, carry0, jnp.arange(steps, dtype=jnp.int32), unroll=unroll)
+    t_end = jnp.asarray(steps - 1, dtype) * dt
+    s_end = jax.vmap(lambda p, v: arc_length_at(p, t_end, v))(paths, settings.tool_speed)
+    return jax.vmap(lambda c, se: _step.finish(c, se, t_end, dt))(carry, s_end)
+
+
+def batch_metrics(paths: Path, settings: Settings, steps: int, dt, unroll: int = DEFAULT_UNROLL) -> Metrics:
+    """Jitted metrics of explicit (path, setting) rows: both batched with leading axis B."""
+    return _pair_metrics_jit(paths, settings, int(steps), float(dt), int(unroll))
+
+
+_pair_metrics_jit = jax.jit(_pair_metrics, static_argnums=(2, 3, 4))
+
+
+@functools.lru_cache(maxsize=64)
+def _chunk_runner(family, steps: int, dt: float, dtype_name: str, unroll: int, devices: tuple):
+    """A jitted function of (trajectory ids, setting indices, settings table, seed)."""
+    dtype = jnp.dtype(dtype_name)
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("rows",))
+
+    def local(ids, sidx, table, seed):
+        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(ids.astype(jnp.uint32))
+        paths = jax.vmap(lambda k: family.sample(k, dtype))(keys)
+        settings = jax.tree.map(lambda x: x[sidx], table)
+        return _pair_metrics(paths, settings, steps, dt, unroll)
+
+    sharded = jax.shard_map(
+        local, mesh=mesh, in_specs=(P("rows"), P("rows"), P(), P()), out_specs=P("rows"), check_vma=False
+    )
+    rows = NamedSharding(mesh, P("rows"))
+    return jax.jit(sharded), rows, len(devices)
+
+
+# ---------------------------------------------------------------- plan
+@dataclass(frozen=True)
+class BatchPlan:
+    """Which rows a sweep has and how they are cut into chunks.
+
+    Row ``r`` is trajectory ``r % n_paths`` under setting ``r // n_paths``. Chunk ``c``
+    holds rows ``[c·chunk_size, (c+1)·chunk_size)``.
+    """
+
+    n_paths: int
+    n_settings: int
+    chunk_size: int
+
+    @property
+    def n_rows(self) -> int:
+        return self.n_paths * self.n_settings
+
+    @property
+    def n_chunks(self) -> int:
+        return math.ceil(self.n_rows / self.chunk_size)
+
+    def rows(self, chunk: int) -> np.ndarray:
+        return np.arange(chunk * self.chunk_size, min((chunk + 1) * self.chunk_size, self.n_rows))
+
+
+def _resolve_family(family):
+    if isinstance(family, str):
+        return family_from_name(family)
+    if not isinstance(family, (SeedLike, Spline, Paper)):
+        raise ValueError(f"family must be one of {list(FAMILIES)} or a family object, got {family!r}")
+    return family
+
+
+def _resolve_dtype(dtype):
+    if dtype is None:
+        return jnp.zeros(()).dtype.name
+    name = jnp.dtype(dtype).name
+    if name not in ("float32", "float64"):
+        raise ValueError(f"dtype must be float32 or float64, got {dtype!r}")
+    return name
+
+
+def validate(n_paths, steps, dt, chunk_size):
+    if not isinstance(n_paths, (int, np.integer)) or n_paths < 1:
+        raise ValueError(f"n_paths must be a positive integer, got {n_paths!r}")
+    if not isinstance(steps, (int, np.integer)) or steps < 2:
+        raise ValueError(f"steps (T) must be an integer >= 2, got {steps!r}")
+    if not (isinstance(dt, (int, float, np.floating)) and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive finite number, got {dt!r}")
+    if not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+
+
+def run_chunk(
+    family, plan: BatchPlan, chunk: int, table: Settings, *, seed: int, steps: int, dt: float,
+    dtype_name: str, unroll: int = DEFAULT_UNROLL, devices: Sequence | None = None,
+) -> dict[str, np.ndarray]:
+    """Compute one chunk of a plan; returns its columns (ids, setting index, metrics)."""
+    devices = tuple(jax.local_devices() if devices is None else devices)
+    runner, rows_sharding, n_dev = _chunk_runner(family, steps, float(dt), dtype_name, unroll, devices)
+    rows = plan.rows(chunk)
+    # Pad every chunk to the same multiple of the devices: one compiled shape, and rows
+    # that compute identically whatever chunk or device they fall on.
+    size = math.ceil(plan.chunk_size / n_dev) * n_dev
+    pad = np.concatenate([rows, np.full(size - rows.size, rows[-1])])
+    ids = jax.device_put((pad % plan.n_paths).astype(np.int32), rows_sharding)
+    sidx = jax.device_put((pad // plan.n_paths).astype(np.int32), rows_sharding)
+    with jax.enable_x64(dtype_name == "float64"):
+        table = cast_floats(table, jnp.dtype(dtype_name))
+        m = runner(ids, sidx, table, jnp.asarray(seed, jnp.uint32))
+        m = jax.tree.map(lambda x: np.asarray(x)[: rows.size], m)
+    cols = {"row": rows, "trajectory": rows % plan.n_paths, "setting": rows // plan.n_paths}
+    cols.update(metrics_columns(m))
+    return cols
+
+
+def iter_batch(
+    family="seed_like",
+    n_paths: int = 256,
+    settings: Settings | Sequence[Settings] | None = None,
+    *,
+    seed: int = 0,
+    steps: int = 3000,
+    dt: float = 0.01,
+    dtype=None,
+    chunk_size: int = DEFAULT_CHUNK,
+    chunks: Sequence[int] | None = None,
+    devices: Sequence | None = None,
+    unroll: int = DEFAULT_UNROLL,
+) -> Iterator[tuple[int, pd.DataFrame]]:
+    """Yield ``(chunk index, runs table of that chunk)`` as each chunk finishes.
+
+    ``chunks`` restricts the work to those chunk indices (resume, multi-process); the
+    arguments are those of :func:`run_batch`.
+    """
+    fam = _resolve_family(family)
+    validate(n_paths, steps, dt, chunk_size)
+    table = stack_settings(Settings() if settings is None else settings)
+    dtype_name = _resolve_dtype(dtype)
+    plan = BatchPlan(int(n_paths), n_settings(table), int(chunk_size))
+    scols = pd.DataFrame(settings_columns(table))
+    todo = range(plan.n_chunks) if chunks is None else chunks
+    for c in todo:
+        cols = run_chunk(fam, plan, c, table, seed=seed, steps=steps, dt=dt, dtype_name=dtype_name,
+                         unroll=unroll, devices=devices)
+        yield c, assemble(cols, scols, fam.name, seed)
+
+
+def assemble(cols: dict, setting_frame: pd.DataFrame, family_name: str, seed: int) -> pd.DataFrame:
+    """Join a chunk's metric columns with its setting columns into the runs table."""
+    head = pd.DataFrame({
+        "row": cols["row"], "trajectory": cols["trajectory"], "family": family_name,
+        "seed": seed, "setting": cols["setting"],
+    })
+    settings_part = setting_frame.iloc[cols["setting"]].reset_index(drop=True)
+    metrics_part = pd.DataFrame({k: v for k, v in cols.items() if k not in ("row", "trajectory", "setting")})
+    return pd.concat([head, settings_part, metrics_part], axis=1)
+
+
+def run_batch(
+    family="seed_like",
+    n_paths: int = 256,
+    settings: Settings | Sequence[Settings] | None = None,
+    *,
+    seed: int = 0,
+    steps: int = 3000,
+    dt: float = 0.01,
+    dtype=None,
+    chunk_size: int = DEFAULT_CHUNK,
+    devices: Sequence | None = None,
+    unroll: int = DEFAULT_UNROLL,
+    progress: Callable[[int, int], None] | None = None,
+) -> pd.DataFrame:
+    """Simulate ``n_paths`` random paths of ``family`` under every setting; one row per pair.
+
+    Args:
+        family: ``"seed_like"``, ``"spline"``, ``"paper"`` or a family object
+            (:class:`jaxik.SeedLike`, :class:`jaxik.Spline`, :class:`jaxik.Paper`) with its parameters.
+        n_paths: trajectories per setting; trajectory ``i`` depends only on ``(seed, i)``.
+        settings: one :class:`jaxik.Settings`, a sequence of them, or a batched one
+            (leading axis = setting); defaults to the seed's settings with the relay on.
+        seed: the PRNG seed of the path family.
+        steps, dt: time steps T and step dt (s), fixed for the whole batch.
+        dtype: ``"float32"`` or ``"float64"`` (default: JAX's default float).
+        chunk_size: rows per device pass; larger batches run in chunks.
+        devices: the devices to shard over (default: all local devices).
+        unroll: time steps unrolled per scan iteration.
+        progress: called as ``progress(rows_done, rows_total)`` after each chunk.
+
+    Returns:
+        A DataFrame with one row per (trajectory, setting): ``row``, ``trajectory``,
+        ``family``, ``seed``, ``setting``, every setting as a column and every metric as a
+        column (names in :mod:`jaxik._table`).
+    """
+    parts = []
+    total = None
+    done = 0
+    for _, df in iter_batch(family, n_paths, settings, seed=seed, steps=steps, dt=dt, dtype=dtype,
+                            chunk_size=chunk_size, devices=devices, unroll=unroll):
+        parts.append(df)
+        done += len(df)
+        if progress is not None:
+            total = total or n_paths * n_settings(stack_settings(Settings() if settings is None else settings))
+            progress(done, total)
+    return pd.concat(parts, ignore_index=True)
+
+
+def sample_paths(family, seed: int, ids, steps: int, dt: float, speed=0.3, dtype=None) -> Trajectory:
+    """Materialise paths ``ids`` of a batch as a :class:`Trajectory` with a leading batch axis.
+
+    The same paths as :func:`run_batch` with the same ``family`` and ``seed``, sampled at
+    ``steps`` times ``k·dt`` at tool ``speed`` (a scalar or one per id): ``simulate`` on
+    ``traj[i]`` reproduces row ``ids[i]``'s metrics with full history.
+    """
+    fam = _resolve_family(family)
+    validate(1, steps, dt, 1)
+    dtype_name = _resolve_dtype(dtype)
+    ids = np.atleast_1d(np.asarray(ids))
+    with jax.enable_x64(dtype_name == "float64"):
+        keys = path_keys(seed, ids)
+        paths = jax.vmap(lambda k: fam.sample(k, jnp.dtype(dtype_name)))(keys)
+        speed = np.broadcast_to(np.asarray(speed, dtype_name), ids.shape)
+        return sample(paths, steps, dt, speed)

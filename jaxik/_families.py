@@ -1,0 +1,189 @@
+"""Randomized families of program paths, generated in JAX from a PRNG key.
+
+Path ``i`` of a batch depends only on ``(seed, i)`` through
+``jax.random.fold_in(jax.random.key(seed), i)``, so any single path can be regenerated
+alone (:func:`sample_paths`) and re-simulated with full history.
+
+Families are frozen (hashable) dataclasses of plain numbers: they are static
+configuration of the compiled kernel, while their samples are pytrees (:class:`Path`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._paths import Excursion, Path, constant_orientation, planar_path, spline_path
+
+Range = tuple[float, float]
+
+
+def _check_range(family: str, name: str, value, lo=None, positive=False):
+    try:
+        a, b = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{family}.{name} must be a (low, high) pair of numbers, got {value!r}") from None
+    if not (np.isfinite(a) and np.isfinite(b)) or a > b:
+        raise ValueError(f"{family}.{name} must be a finite (low, high) pair with low <= high, got {value!r}")
+    if lo is not None and a < lo:
+        raise ValueError(f"{family}.{name} must be >= {lo}, got {value!r}")
+    if positive and a <= 0:
+        raise ValueError(f"{family}.{name} must be > 0, got {value!r}")
+
+
+def _scale(u, rng: Range):
+    return rng[0] + (rng[1] - rng[0]) * u
+
+
+# Each family draws all its numbers with one call of the PRNG on one key: a threefry
+# instance per draw would multiply the compile time of the kernel several times.
+
+
+@dataclass(frozen=True)
+class Orientation:
+    """Tool orientation along a path: constant ``a* = [0 1 0]``, ``b* = [0 0 1]``, or, with
+    probability ``probability``, a smooth turn about a random axis by an angle drawn from
+    ``angle`` (rad) and back, over a span drawn from ``span`` (fraction of the path)
+    starting at a fraction drawn from ``start`` (the seed's points 9 to 10)."""
+
+    probability: float = 0.0
+    angle: Range = (0.2, 0.8)
+    start: Range = (0.2, 0.6)
+    span: Range = (0.1, 0.3)
+
+    def __post_init__(self):
+        if not (0.0 <= float(self.probability) <= 1.0):
+            raise ValueError(f"orientation.probability must lie in [0, 1], got {self.probability!r}")
+        _check_range("orientation", "angle", self.angle)
+        _check_range("orientation", "start", self.start, lo=0.0)
+        _check_range("orientation", "span", self.span, positive=True)
+
+    n_draws = 6
+
+    def sample(self, u, total_length, dtype) -> Excursion:
+        """The excursion for uniform draws ``u`` (shape ``(n_draws,)``)."""
+        base = constant_orientation(dtype)
+        zc = 2 * u[0] - 1  # uniform random axis on the sphere
+        az = 2 * jnp.pi * u[1]
+        rxy = jnp.sqrt(jnp.maximum(1 - zc * zc, 0))
+        axis = jnp.stack([rxy * jnp.cos(az), rxy * jnp.sin(az), zc]).astype(dtype)
+        on = u[2] < self.probability
+        angle = jnp.where(on, _scale(u[3], self.angle), 0.0).astype(dtype)
+        start = _scale(u[4], self.start) * total_length
+        span = _scale(u[5], self.span) * total_length
+        return Excursion(a0=base.a0, b0=base.b0, axis=axis, angle=angle, s_start=start, s_end=start + span)
+
+
+@dataclass(frozen=True)
+class SeedLike:
+    """Straight lines and circular arcs joined smoothly in a vertical plane ``y = y0``.
+
+    A random start point ``(x, z)``, heading, total ``length`` split into ``segments``
+    pieces; every other piece is an arc turning by an angle drawn from ``turn`` (rad).
+    The default box reaches x = 2.5 m, beyond the fixed base's reach (about 1.5 m), since
+    extending the reach is one purpose of the method.
+    """
+
+    segments: int = 6
+    length: Range = (4.0, 8.0)
+    y0: Range = (0.5, 1.2)
+    x0: Range = (-1.0, 0.5)
+    z0: Range = (0.1, 1.0)
+    heading: Range = (-0.6, 0.6)
+    turn: Range = (-2.5, 2.5)
+    orientation: Orientation = field(default_factory=Orientation)
+    name = "seed_like"
+
+    def __post_init__(self):
+        if int(self.segments) < 1:
+            raise ValueError(f"seed_like.segments must be >= 1, got {self.segments!r}")
+        _check_range("seed_like", "length", self.length, positive=True)
+        for f in ("y0", "x0", "z0", "heading", "turn"):
+            _check_range("seed_like", f, getattr(self, f))
+
+    def sample(self, key, dtype) -> Path:
+        n = int(self.segments)
+        u = jax.random.uniform(key, (6 + 2 * n + Orientation.n_draws,), dtype)
+        total = _scale(u[0], self.length)
+        w = 0.5 + u[6:6 + n]
+        lengths = total * w / jnp.sum(w)
+        turns = _scale(u[6 + n:6 + 2 * n], self.turn)
+        is_arc = (jnp.arange(n) % 2) == 1
+        curv = jnp.where(is_arc, turns / lengths, 0.0)
+        start = jnp.stack([_scale(u[1], self.x0), _scale(u[2], self.z0)])
+        geometry = planar_path(_scale(u[3], self.y0), start, _scale(u[4], self.heading), lengths, curv)
+        return Path(geometry=geometry, orientation=self.orientation.sample(u[6 + 2 * n:], total, dtype))
+
+
+@dataclass(frozen=True)
+class Spline:
+    """A smooth 3D curve (Catmull–Rom) through ``waypoints`` random points in a box."""
+
+    waypoints: int = 5
+    x: Range = (-1.0, 2.5)
+    y: Range = (0.4, 1.4)
+    z: Range = (0.0, 1.3)
+    orientation: Orientation = field(default_factory=Orientation)
+    name = "spline"
+
+    def __post_init__(self):
+        if int(self.waypoints) < 2:
+            raise ValueError(f"spline.waypoints must be >= 2, got {self.waypoints!r}")
+        for f in ("x", "y", "z"):
+            _check_range("spline", f, getattr(self, f))
+
+    def sample(self, key, dtype) -> Path:
+        k = int(self.waypoints)
+        u = jax.random.uniform(key, (3 * k + Orientation.n_draws,), dtype)
+        lo = jnp.asarray([self.x[0], self.y[0], self.z[0]], dtype)
+        hi = jnp.asarray([self.x[1], self.y[1], self.z[1]], dtype)
+        wp = lo + (hi - lo) * u[: 3 * k].reshape(k, 3)
+        geometry = spline_path(wp)
+        return Path(geometry=geometry, orientation=self.orientation.sample(u[3 * k:], geometry.total_length, dtype))
+
+
+@dataclass(frozen=True)
+class Paper:
+    """The seed's scenario (:func:`jaxik.paper_path_spec`): the same path for every id."""
+
+    name = "paper"
+
+    def sample(self, key, dtype) -> Path:
+        from ._paper import paper_path_spec
+
+        del key
+        return paper_path_spec(dtype)
+
+
+FAMILIES = {"seed_like": SeedLike, "spline": Spline, "paper": Paper}
+
+
+def family_from_name(name: str, **params):
+    """Build a family by name with its parameters (``ValueError`` on unknown names/keys)."""
+    if name not in FAMILIES:
+        raise ValueError(f"unknown path family {name!r}; known: {', '.join(FAMILIES)}")
+    cls = FAMILIES[name]
+    known = {f.name for f in fields(cls)}
+    unknown = set(params) - known
+    if unknown:
+        raise ValueError(f"unknown parameter(s) {sorted(unknown)} for family {name!r}; known: {sorted(known)}")
+    if "orientation" in params and isinstance(params["orientation"], dict):
+        params = dict(params, orientation=Orientation(**{k: tuple(v) if isinstance(v, list) else v for k, v in params["orientation"].items()}))
+    params = {k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}
+    return cls(**params)
+
+
+def path_keys(seed: int, ids):
+    """The per-path PRNG keys: path ``i`` depends only on ``(seed, i)``."""
+    root = jax.random.key(seed)
+    return jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.asarray(ids, jnp.uint32))
+
+
+def sample_family(family, seed: int, ids, dtype=None) -> Path:
+    """The batched :class:`Path` of paths ``ids`` of ``family`` for ``seed``."""
+    dtype = jnp.zeros(()).dtype if dtype is None else jnp.dtype(dtype)
+    keys = path_keys(seed, ids)
+    return jax.vmap(lambda k: family.sample(k, dtype))(keys)
