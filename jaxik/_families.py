@@ -79,60 +79,76 @@ class Orientation:
 
 @dataclass(frozen=True)
 class SeedLike:
-    """Straight lines and circular arcs joined smoothly in a vertical plane ``y = y0``.
+    """Straight lines joined smoothly by circular arcs in a vertical plane ``y = y0``.
 
-    A random start point ``(x, z)``, heading, total ``length`` split into ``segments``
-    pieces; every other piece is an arc turning by an angle drawn from ``turn`` (rad).
-    The default box reaches x = 2.5 m, beyond the fixed base's reach (about 1.5 m), since
-    extending the reach is one purpose of the method.
+    ``segments`` pieces alternate line, arc, line, ...; the total ``length`` is split
+    at random between them. Each line has a heading (angle from +x towards +z, z down)
+    drawn from ``heading``; the arc between two lines turns from one heading to the
+    next, and with probability ``loop`` it turns a full extra circle (a loop, as in the
+    seed's path). The start point ``(x0, z0)`` is drawn from its ranges. Lines run
+    towards +x on average, so long paths leave the fixed base's reach along x (about
+    1.5 m), which extending the reach is one purpose of the method.
     """
 
-    segments: int = 6
-    length: Range = (4.0, 8.0)
-    y0: Range = (0.5, 1.2)
-    x0: Range = (-1.0, 0.5)
-    z0: Range = (0.1, 1.0)
-    heading: Range = (-0.6, 0.6)
-    turn: Range = (-2.5, 2.5)
+    segments: int = 7
+    length: Range = (2.0, 4.0)
+    y0: Range = (1.0, 1.3)
+    x0: Range = (-0.6, 0.2)
+    z0: Range = (0.1, 0.6)
+    heading: Range = (-0.4, 0.4)
+    loop: float = 0.15
     orientation: Orientation = field(default_factory=Orientation)
     name = "seed_like"
 
     def __post_init__(self):
         if int(self.segments) < 1:
             raise ValueError(f"seed_like.segments must be >= 1, got {self.segments!r}")
+        if not 0.0 <= float(self.loop) <= 1.0:
+            raise ValueError(f"seed_like.loop must lie in [0, 1], got {self.loop!r}")
         _check_range("seed_like", "length", self.length, positive=True)
-        for f in ("y0", "x0", "z0", "heading", "turn"):
+        for f in ("y0", "x0", "z0", "heading"):
             _check_range("seed_like", f, getattr(self, f))
 
     def sample(self, key, dtype) -> Path:
         n = int(self.segments)
-        u = jax.random.uniform(key, (6 + 2 * n + Orientation.n_draws,), dtype)
+        n_lines = (n + 1) // 2
+        u = jax.random.uniform(key, (4 + 2 * n + n_lines + Orientation.n_draws,), dtype)
         total = _scale(u[0], self.length)
-        w = 0.5 + u[6:6 + n]
+        w = 0.5 + u[4:4 + n]
         lengths = total * w / jnp.sum(w)
-        turns = _scale(u[6 + n:6 + 2 * n], self.turn)
-        is_arc = (jnp.arange(n) % 2) == 1
-        curv = jnp.where(is_arc, turns / lengths, 0.0)
+        headings = _scale(u[4 + n:4 + n + n_lines], self.heading)
+        loops = u[4 + n + n_lines:4 + 2 * n + n_lines] < self.loop
+        j = jnp.arange(n)
+        is_arc = (j % 2) == 1
+        before = headings[jnp.clip(j // 2, 0, n_lines - 1)]
+        after = headings[jnp.clip(j // 2 + 1, 0, n_lines - 1)]
+        turn = (after - before) + jnp.where(loops, jnp.where(after >= before, 2.0, -2.0) * jnp.pi, 0.0)
+        curv = jnp.where(is_arc, turn / lengths, 0.0)
         start = jnp.stack([_scale(u[1], self.x0), _scale(u[2], self.z0)])
-        geometry = planar_path(_scale(u[3], self.y0), start, _scale(u[4], self.heading), lengths, curv)
-        return Path(geometry=geometry, orientation=self.orientation.sample(u[6 + 2 * n:], total, dtype))
+        geometry = planar_path(_scale(u[3], self.y0), start, headings[0], lengths, curv)
+        return Path(geometry=geometry, orientation=self.orientation.sample(u[4 + 2 * n + n_lines:], total, dtype))
 
 
 @dataclass(frozen=True)
 class Spline:
-    """A smooth 3D curve (Catmull–Rom) through ``waypoints`` random points in a box."""
+    """A smooth 3D curve (Catmull–Rom) through ``waypoints`` random points in a box.
 
-    waypoints: int = 5
-    x: Range = (-1.0, 2.5)
-    y: Range = (0.4, 1.4)
-    z: Range = (0.0, 1.3)
+    The first waypoint's x is drawn from ``start_x`` (default near the base, so the
+    path starts within the fixed base's reach); the others from ``x``.
+    """
+
+    waypoints: int = 4
+    start_x: Range = (-0.5, 0.3)
+    x: Range = (-0.6, 2.6)
+    y: Range = (0.9, 1.3)
+    z: Range = (0.1, 0.8)
     orientation: Orientation = field(default_factory=Orientation)
     name = "spline"
 
     def __post_init__(self):
         if int(self.waypoints) < 2:
             raise ValueError(f"spline.waypoints must be >= 2, got {self.waypoints!r}")
-        for f in ("x", "y", "z"):
+        for f in ("start_x", "x", "y", "z"):
             _check_range("spline", f, getattr(self, f))
 
     def sample(self, key, dtype) -> Path:
@@ -141,6 +157,7 @@ class Spline:
         lo = jnp.asarray([self.x[0], self.y[0], self.z[0]], dtype)
         hi = jnp.asarray([self.x[1], self.y[1], self.z[1]], dtype)
         wp = lo + (hi - lo) * u[: 3 * k].reshape(k, 3)
+        wp = wp.at[0, 0].set(_scale(u[0], self.start_x))
         geometry = spline_path(wp)
         return Path(geometry=geometry, orientation=self.orientation.sample(u[3 * k:], geometry.total_length, dtype))
 

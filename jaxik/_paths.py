@@ -8,6 +8,7 @@ end of the path once it is reached.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import jax
@@ -198,27 +199,33 @@ def arc_length_at(path: Path, t, speed):
     return jnp.minimum(speed * t, path.total_length)
 
 
-def sample(path: Path, steps: int, dt, speed) -> "Trajectory":
-    """Sample ``path`` at ``steps`` times ``k·dt`` at constant tool ``speed``, as a :class:`Trajectory`.
-
-    The trajectory carries the exact arc length ``s``. ``path`` may be batched (a
-    leading axis on every leaf); the trajectory then has the same leading axis.
-    """
-    from ._trajectory import Trajectory
-
-    dtype = jnp.asarray(path.orientation.a0).dtype
-    t = jnp.arange(steps, dtype=dtype) * jnp.asarray(dt, dtype)
+@functools.partial(jax.jit, static_argnums=(1, 4))
+def _sample(path: Path, steps: int, dt, speed, batch_ndim: int):
+    dtype = path.orientation.a0.dtype
+    t = jnp.arange(steps, dtype=dtype) * dt
 
     def one(p, v):
         s = arc_length_at(p, t, v)
         pose = jax.vmap(lambda ss: evaluate(p, ss))(s)
         return t, pose.r, pose.a, pose.b, s
 
-    speed = jnp.asarray(speed, dtype)
-    batch_shape = jnp.shape(path.orientation.angle)
     fn = one
-    for _ in batch_shape:
-        fn = jax.vmap(fn, in_axes=(0, 0))
-    speed = jnp.broadcast_to(speed, batch_shape)
-    tt, r, a, b, s = jax.jit(fn)(path, speed)
+    for _ in range(batch_ndim):
+        fn = jax.vmap(fn)
+    return fn(path, speed)
+
+
+def sample(path: Path, steps: int, dt, speed) -> "Trajectory":
+    """Sample ``path`` at ``steps`` times ``k·dt`` at constant tool ``speed``, as a :class:`Trajectory`.
+
+    The trajectory carries the exact arc length ``s``. ``path`` may be batched (a
+    leading axis on every leaf, ``speed`` then a scalar or one per path); the trajectory
+    then has the same leading axis.
+    """
+    from ._trajectory import Trajectory
+
+    dtype = jnp.asarray(path.orientation.a0).dtype
+    batch_shape = jnp.shape(path.orientation.angle)
+    speed = jnp.broadcast_to(jnp.asarray(speed, dtype), batch_shape)
+    tt, r, a, b, s = _sample(path, int(steps), jnp.asarray(dt, dtype), speed, len(batch_shape))
     return Trajectory(t=tt, r=r, a=a, b=b, s=s)

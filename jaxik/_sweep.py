@@ -1,0 +1,358 @@
+"""Sweep files: TOML in, a validated :class:`Sweep` (families × settings) out.
+
+A sweep file holds run-level keys, one or more path families, and the settings: fixed
+values, grid axes (lists) and random axes (uniform / log-uniform ranges with a count),
+either at the top level or in ``[[group]]`` tables whose settings are concatenated
+(e.g. one fixed-base baseline plus a relay grid). Every axis of a group enters the
+Cartesian product of that group; a random axis contributes ``count`` values drawn
+with the sweep's seed.
+
+    name = "default"                 # run-level keys (all optional)
+    seed = 0
+    trajectories = 1000              # per setting and family
+    dt = 0.01
+    duration = 30.0                  # s; steps = round(duration / dt) + 1
+    dtype = "float32"
+    chunk_size = 4096
+    worst = 5                        # trajectories re-simulated into the recording
+
+    [family]                         # or [[families]], one table each
+    name = "seed_like"
+    length = [4.0, 8.0]
+
+    [[group]]
+    label = "fixed base"
+    method = "fixed"
+
+    [[group]]
+    label = "relay grid"
+    method = "relay"
+    [group.grid]
+    J_th = [0.85, 0.9, 0.95]
+    [group.random]
+    dq7 = { dist = "loguniform", low = 0.002, high = 0.05, count = 3 }
+
+Everything is checked before anything is compiled; errors name the file, the key and
+the value (:class:`SweepError`, a ``ValueError``).
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import itertools
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+
+from ._families import FAMILIES, Orientation, family_from_name
+from ._params import ArmParams, DriveParams, GeneratorParams, MetricParams, Settings
+
+
+class SweepError(ValueError):
+    """A sweep file (or override) that cannot be run; the message names file, key and value."""
+
+
+# Setting keys: name -> (kind, low, high, low_open). kind: "float", "method", "indicators", "bool".
+SETTING_KEYS: dict[str, tuple] = {
+    "method": ("method",),
+    "J_th": ("float", 0.0, 1.0, False),
+    "q7_dot": ("float", 0.0, None, False),
+    "dq7": ("float", 0.0, None, True),
+    "tool_speed": ("float", 0.0, None, True),
+    "L1": ("float", 0.0, None, False),
+    "L2": ("float", 0.0, None, True),
+    "L3": ("float", 0.0, None, True),
+    "L4": ("float", 0.0, None, False),
+    "q_max": ("float", 0.0, None, True),
+    **{f"q{i}_max": ("float", 0.0, None, True) for i in range(1, 8)},
+    "omega_max": ("float", 0.0, None, True),
+    **{f"omega{i}_max": ("float", 0.0, None, True) for i in range(1, 7)},
+    "v7_max": ("float", 0.0, None, True),
+    "jump_speed": ("float", 0.0, None, True),
+    "reversal_band": ("float", 0.0, None, False),
+    "indicators": ("indicators",),
+}
+RUN_KEYS = {
+    "name": str, "description": str, "seed": int, "trajectories": int, "dt": float,
+    "duration": float, "steps": int, "dtype": str, "chunk_size": int, "worst": int,
+}
+SECTION_KEYS = {"family", "families", "group", "grid", "random", "settings"}
+GROUP_KEYS = {"label", "grid", "random"}
+RANDOM_KEYS = {"dist", "low", "high", "count"}
+INDICATOR_NAMES = ("J1", "J2", "J3", "J4", "J5", "J6")
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A validated sweep: run-level values, families and the list of setting dicts."""
+
+    name: str
+    description: str
+    seed: int
+    trajectories: int
+    dt: float
+    steps: int
+    dtype: str
+    chunk_size: int
+    worst: int
+    families: tuple  # family objects (SeedLike, Spline, Paper)
+    settings: tuple  # tuple of dicts: every setting key -> value, plus "label"
+    source: str  # the TOML text
+    path: str
+
+    @property
+    def duration(self) -> float:
+        return (self.steps - 1) * self.dt
+
+    def build_settings(self) -> list[Settings]:
+        return [to_settings(s) for s in self.settings]
+
+    def fingerprint(self) -> str:
+        """A hash of everything that determines the results (for resume and multi-process checks)."""
+        text = repr((self.seed, self.trajectories, self.dt, self.steps, self.dtype, self.chunk_size,
+                     self.families, [sorted((k, repr(v)) for k, v in s.items()) for s in self.settings]))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _where(file: str, key: str) -> str:
+    return f"{file}: {key}"
+
+
+def _suggest(key: str, known) -> str:
+    close = difflib.get_close_matches(key, list(known), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _unknown(file, section, key, known):
+    raise SweepError(f"{file}: unknown key {section + key!r}{_suggest(key, known)}; known keys: {', '.join(sorted(known))}")
+
+
+def _check_value(file: str, where: str, key: str, value: Any):
+    spec = SETTING_KEYS[key]
+    kind = spec[0]
+    if kind == "method":
+        if value not in ("fixed", "relay"):
+            raise SweepError(f"{file}: {where} = {value!r}: method must be \"fixed\" or \"relay\"")
+        return value
+    if kind == "indicators":
+        if not isinstance(value, list) or not value or any(v not in INDICATOR_NAMES for v in value):
+            raise SweepError(f"{file}: {where} = {value!r}: indicators must be a non-empty list of names from {list(INDICATOR_NAMES)}")
+        return tuple(sorted(set(value)))
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SweepError(f"{file}: {where} = {value!r}: must be a number")
+    value = float(value)
+    _, lo, hi, lo_open = spec
+    bad = not math.isfinite(value) or (lo is not None and (value <= lo if lo_open else value < lo)) or (hi is not None and value > hi)
+    if bad:
+        rng = f"{'(' if lo_open else '['}{lo}, {'inf' if hi is None else hi}]"
+        raise SweepError(f"{file}: {where} = {value!r}: out of range, must lie in {rng}")
+    return value
+
+
+def _random_values(file, where, key, spec, rng):
+    if not isinstance(spec, dict):
+        raise SweepError(f"{file}: {where} = {spec!r}: a random axis is a table {{dist, low, high, count}}")
+    for k in spec:
+        if k not in RANDOM_KEYS:
+            _unknown(file, where + ".", k, RANDOM_KEYS)
+    dist = spec.get("dist", "uniform")
+    if dist not in ("uniform", "loguniform"):
+        raise SweepError(f"{file}: {where}.dist = {dist!r}: must be \"uniform\" or \"loguniform\"")
+    for k in ("low", "high", "count"):
+        if k not in spec:
+            raise SweepError(f"{file}: {where}: missing key {k!r}")
+    count = spec["count"]
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise SweepError(f"{file}: {where}.count = {count!r}: must be a positive integer")
+    lo = _check_value(file, f"{where}.low", key, spec["low"])
+    hi = _check_value(file, f"{where}.high", key, spec["high"])
+    if lo > hi:
+        raise SweepError(f"{file}: {where}: low = {lo!r} > high = {hi!r}")
+    if dist == "loguniform":
+        if lo <= 0:
+            raise SweepError(f"{file}: {where}.low = {lo!r}: a log-uniform range needs low > 0")
+        vals = np.exp(rng.uniform(np.log(lo), np.log(hi), count))
+    else:
+        vals = rng.uniform(lo, hi, count)
+    return [float(v) for v in vals]
+
+
+def _axes(file: str, prefix: str, table: dict, rng) -> tuple[dict, list[tuple[str, list]]]:
+    """Fixed values and the (key, values) axes of one group."""
+    fixed, axes = {}, []
+    for key, value in table.items():
+        if key in ("grid", "random", "label"):
+            continue
+        if key not in SETTING_KEYS:
+            _unknown(file, prefix, key, set(SETTING_KEYS) | GROUP_KEYS)
+        fixed[key] = _check_value(file, prefix + key, key, value)
+    grid = table.get("grid", {})
+    if not isinstance(grid, dict):
+        raise SweepError(f"{file}: {prefix}grid must be a table of lists")
+    for key, values in grid.items():
+        if key not in SETTING_KEYS:
+            _unknown(file, prefix + "grid.", key, SETTING_KEYS)
+        if not isinstance(values, list):
+            raise SweepError(f"{file}: {prefix}grid.{key} = {values!r}: a grid axis must be a list")
+        if not values:
+            raise SweepError(f"{file}: {prefix}grid.{key} = []: empty grid axis")
+        axes.append((key, [_check_value(file, f"{prefix}grid.{key}[{i}]", key, v) for i, v in enumerate(values)]))
+    rand = table.get("random", {})
+    if not isinstance(rand, dict):
+        raise SweepError(f"{file}: {prefix}random must be a table")
+    for key, spec in rand.items():
+        if key not in SETTING_KEYS or SETTING_KEYS[key][0] != "float":
+            _unknown(file, prefix + "random.", key, [k for k, v in SETTING_KEYS.items() if v[0] == "float"])
+        axes.append((key, _random_values(file, f"{prefix}random.{key}", key, spec, rng)))
+    return fixed, axes
+
+
+def _family(file: str, where: str, table: Any):
+    if not isinstance(table, dict) or "name" not in table:
+        raise SweepError(f"{file}: {where} must be a table with a 'name' (one of {list(FAMILIES)})")
+    params = dict(table)
+    name = params.pop("name")
+    if name not in FAMILIES:
+        raise SweepError(f"{file}: {where}.name = {name!r}: unknown family{_suggest(str(name), FAMILIES)}; known: {', '.join(FAMILIES)}")
+    known = {f.name for f in fields(FAMILIES[name])}
+    for k in params:
+        if k not in known:
+            _unknown(file, where + ".", k, known)
+    if "orientation" in params:
+        ok = {f.name for f in fields(Orientation)}
+        if not isinstance(params["orientation"], dict):
+            raise SweepError(f"{file}: {where}.orientation must be a table")
+        for k in params["orientation"]:
+            if k not in ok:
+                _unknown(file, where + ".orientation.", k, ok)
+    try:
+        return family_from_name(name, **params)
+    except (TypeError, ValueError) as e:
+        raise SweepError(f"{file}: {where}: {e}") from None
+
+
+def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None) -> Sweep:
+    """Validate a sweep's TOML text (plus CLI ``overrides`` of run-level keys)."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SweepError(f"{file}: not valid TOML: {e}") from None
+    for key in doc:
+        if key not in RUN_KEYS and key not in SECTION_KEYS and key not in SETTING_KEYS:
+            _unknown(file, "", key, set(RUN_KEYS) | SECTION_KEYS)
+    run = {k: doc[k] for k in RUN_KEYS if k in doc}
+    for k, v in (overrides or {}).items():
+        if v is not None:
+            run[k] = v
+    for k, v in run.items():
+        typ = RUN_KEYS[k]
+        ok = isinstance(v, typ) and not isinstance(v, bool) or (typ is float and isinstance(v, int) and not isinstance(v, bool))
+        if not ok:
+            raise SweepError(f"{file}: {k} = {v!r}: must be {'a number' if typ is float else 'an integer' if typ is int else 'a string'}")
+    stem = FsPath(file).stem if file != "<sweep>" else "sweep"
+    name = run.get("name", stem)
+    seed = run.get("seed", 0)
+    if seed < 0:
+        raise SweepError(f"{file}: seed = {seed!r}: must be >= 0")
+    trajectories = run.get("trajectories", 256)
+    if trajectories < 1:
+        raise SweepError(f"{file}: trajectories = {trajectories!r}: must be >= 1 (an empty batch runs nothing)")
+    dt = float(run.get("dt", 0.01))
+    if not (math.isfinite(dt) and dt > 0):
+        raise SweepError(f"{file}: dt = {dt!r}: must be > 0")
+    if "steps" in run and "duration" in run:
+        raise SweepError(f"{file}: give either steps or duration, not both")
+    if "steps" in run:
+        steps = run["steps"]
+    else:
+        duration = float(run.get("duration", 30.0))
+        if not (math.isfinite(duration) and duration > 0):
+            raise SweepError(f"{file}: duration = {duration!r}: must be > 0")
+        steps = int(round(duration / dt)) + 1
+    if steps < 2:
+        raise SweepError(f"{file}: steps = {steps!r}: T must be >= 2")
+    dtype = run.get("dtype", "float32")
+    if dtype not in ("float32", "float64"):
+        raise SweepError(f"{file}: dtype = {dtype!r}: must be \"float32\" or \"float64\"")
+    chunk = run.get("chunk_size", 4096)
+    if chunk < 1:
+        raise SweepError(f"{file}: chunk_size = {chunk!r}: must be >= 1")
+    worst = run.get("worst", 5)
+    if worst < 0:
+        raise SweepError(f"{file}: worst = {worst!r}: must be >= 0")
+
+    if "family" in doc and "families" in doc:
+        raise SweepError(f"{file}: give either [family] or [[families]], not both")
+    if "families" in doc:
+        if not isinstance(doc["families"], list) or not doc["families"]:
+            raise SweepError(f"{file}: families must be a non-empty array of tables")
+        fams = tuple(_family(file, f"families[{i}]", t) for i, t in enumerate(doc["families"]))
+    else:
+        fams = (_family(file, "family", doc.get("family", {"name": "seed_like"})),)
+    names = [f.name for f in fams]
+    if len(set(names)) != len(names):
+        raise SweepError(f"{file}: families: each family may appear once, got {names}")
+
+    rng = np.random.default_rng(seed)
+    base_table = dict(doc.get("settings", {}))
+    if not isinstance(base_table, dict):
+        raise SweepError(f"{file}: settings must be a table")
+    for k in base_table:
+        if k not in SETTING_KEYS:
+            _unknown(file, "settings.", k, SETTING_KEYS)
+    base, _ = _axes(file, "settings.", {k: v for k, v in base_table.items()}, rng)
+    top = {k: doc[k] for k in doc if k in SETTING_KEYS or k in ("grid", "random")}
+    groups = doc.get("group")
+    if groups is None:
+        groups = [top]
+    elif top:
+        raise SweepError(f"{file}: with [[group]] tables, put grid/random/setting keys inside the groups (found {sorted(top)} at the top level)")
+    if not isinstance(groups, list) or not groups:
+        raise SweepError(f"{file}: group must be a non-empty array of tables")
+    settings = []
+    for gi, g in enumerate(groups):
+        prefix = f"group[{gi}]." if "group" in doc else ""
+        if not isinstance(g, dict):
+            raise SweepError(f"{file}: {prefix or 'group'} must be a table")
+        fixed, axes = _axes(file, prefix, g, rng)
+        label = g.get("label", f"group {gi}") if "group" in doc else ""
+        keys = [k for k, _ in axes]
+        if len(set(keys)) != len(keys):
+            raise SweepError(f"{file}: {prefix}: axis given twice among {keys}")
+        for combo in itertools.product(*[v for _, v in axes]):
+            s = {**base, **fixed, **dict(zip(keys, combo)), "label": label}
+            settings.append(s)
+    return Sweep(name=name, description=str(run.get("description", "")), seed=seed, trajectories=trajectories,
+                 dt=dt, steps=steps, dtype=dtype, chunk_size=chunk, worst=worst, families=fams,
+                 settings=tuple(settings), source=text, path=file)
+
+
+def load_sweep(path, overrides: dict | None = None) -> Sweep:
+    """Read and validate a sweep file."""
+    p = FsPath(path)
+    if not p.is_file():
+        raise SweepError(f"{path}: no such sweep file")
+    return parse_sweep(p.read_text(), str(p), overrides)
+
+
+def to_settings(s: dict) -> Settings:
+    """The :class:`Settings` of one setting dict (keys of :data:`SETTING_KEYS`)."""
+    q_max = np.full(6, s.get("q_max", np.pi / 2), float)
+    omega = np.full(6, s.get("omega_max", 1.5), float)
+    for i in range(6):
+        q_max[i] = s.get(f"q{i + 1}_max", q_max[i])
+        omega[i] = s.get(f"omega{i + 1}_max", omega[i])
+    ind = s.get("indicators", INDICATOR_NAMES)
+    arm = ArmParams(L1=s.get("L1", 0.4), L2=s.get("L2", 0.7), L3=s.get("L3", 0.7), L4=s.get("L4", 0.1),
+                    q_max=q_max, q7_max=s.get("q7_max", 3.0))
+    gen = GeneratorParams(J_th=s.get("J_th", 0.9), q7_dot=s.get("q7_dot", 0.3), dq7=s.get("dq7", 0.01),
+                          enabled=s.get("method", "relay") == "relay",
+                          indicators=np.array([n in ind for n in INDICATOR_NAMES]))
+    drive = DriveParams(omega_max=omega, v7_max=s.get("v7_max", 0.5))
+    metric = MetricParams(jump_speed=s.get("jump_speed", 10.0), reversal_band=s.get("reversal_band", 0.01))
+    return Settings(arm=arm, gen=gen, drive=drive, metric=metric, tool_speed=s.get("tool_speed", 0.3))

@@ -1,0 +1,109 @@
+"""Reading and checking a runs table (``runs.parquet``, one row per (trajectory, setting)).
+
+The columns are the contract of :mod:`jaxik._table` plus the identifiers written by the
+batch engine (``family``, ``setting``, ``trajectory``, ``seed``). Only the columns the
+report uses are required; the identifiers are derived when absent so that any table
+built from :func:`jaxik._table.settings_columns` and :func:`jaxik._table.metrics_columns`
+can be reported on.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from jaxik._generator import STOP_REASONS
+from jaxik._stats import RATES, REALS
+from jaxik._table import INDICATORS, JOINTS6, JOINTS7, SETTING_COLUMNS
+
+RUNS_FILE = "runs.parquet"
+
+BOOL_COLUMNS = tuple(RATES)
+REAL_COLUMNS = tuple(REALS) + ("base_direction_changes", "base_moving_fraction")
+REQUIRED = (
+    ("method", "stop_reason")
+    + BOOL_COLUMNS
+    + REAL_COLUMNS
+    + tuple(f"jumps_{j}" for j in JOINTS6)
+    + tuple(f"limit_steps_{j}" for j in JOINTS7)
+    + tuple(f"time_above_{j}" for j in INDICATORS)
+)
+METHODS = ("fixed", "relay")
+
+
+class ReportError(ValueError):
+    """A runs table that cannot be reported on (missing, unreadable or malformed)."""
+
+
+def runs_path(run_dir) -> Path:
+    """``run_dir/runs.parquet``; ``run_dir`` may also name the parquet file itself."""
+    p = Path(run_dir)
+    if p.suffix == ".parquet" and not p.is_dir():
+        return p
+    return p / RUNS_FILE
+
+
+def load_runs(run_dir) -> pd.DataFrame:
+    """Read and check the runs table of ``run_dir``; raises :class:`ReportError`."""
+    path = runs_path(run_dir)
+    if not path.parent.is_dir():
+        raise ReportError(f"{path.parent}: no such directory")
+    if not path.is_file():
+        raise ReportError(f"{path}: no runs table here (expected the runs.parquet written by run_sweep.py)")
+    try:
+        runs = pd.read_parquet(path)
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises many types for a bad file
+        raise ReportError(f"{path}: cannot be read as a parquet table ({type(exc).__name__}: {exc})") from None
+    return check_runs(runs, str(path))
+
+
+def check_runs(runs: pd.DataFrame, where: str = "runs table") -> pd.DataFrame:
+    """Validate the columns the report needs and add the identifiers if absent."""
+    if len(runs) == 0:
+        raise ReportError(f"{where}: the table has no rows")
+    missing = [c for c in REQUIRED if c not in runs.columns]
+    if missing:
+        shown = ", ".join(missing[:12]) + (f" and {len(missing) - 12} more" if len(missing) > 12 else "")
+        raise ReportError(f"{where}: missing column(s) {shown} (see jaxik/_table.py for the runs-table columns)")
+    runs = runs.copy()
+    bad_methods = sorted(set(runs["method"].astype(str)) - set(METHODS))
+    if bad_methods:
+        raise ReportError(f"{where}: column 'method' holds {bad_methods}; expected 'fixed' or 'relay'")
+    for col in BOOL_COLUMNS:
+        v = runs[col]
+        if v.dtype != bool:
+            num = pd.to_numeric(v, errors="coerce")
+            if num.isna().any() or not num.isin([0, 1]).all():
+                raise ReportError(f"{where}: column {col!r} must be boolean (True/False), got values such as {v.iloc[0]!r}")
+            runs[col] = num.astype(bool)
+    numeric = [c for c in REQUIRED if c not in BOOL_COLUMNS and c not in ("method", "stop_reason")]
+    for col in numeric:
+        num = pd.to_numeric(runs[col], errors="coerce")
+        if num.isna().any():
+            raise ReportError(f"{where}: column {col!r} must be numeric and finite; "
+                              f"{int(num.isna().sum())} row(s) are not numbers")
+        runs[col] = num
+    codes = pd.to_numeric(runs["stop_reason"], errors="coerce")
+    if codes.notna().all():  # integer codes instead of names
+        if not codes.isin(range(len(STOP_REASONS))).all():
+            raise ReportError(f"{where}: column 'stop_reason' holds codes outside 0..{len(STOP_REASONS) - 1}")
+        runs["stop_reason"] = np.asarray(STOP_REASONS, dtype=object)[codes.astype(int)]
+    runs["stop_reason"] = runs["stop_reason"].astype(str)
+    if "family" not in runs.columns:
+        runs["family"] = "all"
+    runs["family"] = runs["family"].astype(str)
+    if "setting" not in runs.columns:
+        # One setting = one combination of the setting columns (within a family).
+        keys = ["family"] + [c for c in SETTING_COLUMNS if c in runs.columns]
+        runs["setting"] = runs.groupby(keys, sort=True, dropna=False).ngroup()
+    runs["setting"] = pd.to_numeric(runs["setting"], errors="coerce")
+    if runs["setting"].isna().any():
+        raise ReportError(f"{where}: column 'setting' must hold integer setting indices")
+    runs["setting"] = runs["setting"].astype(np.int64)
+    per = runs.groupby(["family", "setting"])["method"].nunique()
+    if (per > 1).any():
+        fam, s = per[per > 1].index[0]
+        raise ReportError(f"{where}: setting {s} of family {fam!r} mixes methods; each setting has one method")
+    return runs

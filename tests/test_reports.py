@@ -1,0 +1,329 @@
+"""Reports from a small sweep of real ``jaxik.simulate`` runs: the numbers printed in
+report.md / report.html and quoted in the findings must equal those recomputed here from
+runs.parquet with pandas (and a Wilson interval written out independently)."""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+import pytest
+
+import jaxik
+import reports
+from jaxik._table import metrics_columns, settings_columns
+from reports import _analysis, _paper
+from reports.__main__ import main as cli_main
+
+ROOT = Path(__file__).resolve().parents[1]
+STEPS, DT, SPEED = 300, 0.01, 0.3
+GRID = [(0.8, 0.2), (0.8, 0.4), (0.9, 0.2), (0.9, 0.4)]
+
+
+def _path(y0, start, heading, lengths, curv):
+    geom = jaxik.planar_path(y0, start, heading, jnp.asarray(lengths), jnp.asarray(curv))
+    return jaxik.Path(geometry=geom, orientation=jaxik.constant_orientation())
+
+
+# Short paths in front of the arm (two segments each, so that they stack into one batch
+# for a single jaxik.sample), chosen to give every outcome: clean runs, jumps (x* − q7
+# crossing 0), q2/q3 limit violations, unreachable stops and a relay dead end.
+PATHS = [
+    (1.2, [0.1, 0.4], 0.0, [0.45, 0.45], [0.0, 0.0]),
+    (1.2, [-0.45, 0.4], 0.0, [0.45, 0.45], [0.0, 0.0]),
+    (1.1, [0.2, 0.2], 1.0, [0.4, 0.5], [0.0, 2.0]),
+    (1.2, [0.3, 0.5], 0.0, [0.45, 0.45], [0.0, 0.0]),
+    (1.0, [0.5, 0.4], 0.0, [0.45, 0.45], [0.0, 0.0]),
+    (1.25, [0.05, 0.3], 0.3, [0.3, 0.6], [0.0, -3.0]),
+    (0.8, [0.3, 0.5], 0.0, [0.45, 0.45], [0.0, 0.0]),
+    (0.3, [0.0, 1.0], 1.2, [0.45, 0.45], [0.0, 0.0]),
+]
+
+
+@pytest.fixture(scope="module")
+def trajectories() -> list:
+    batch = _stack([_path(*p) for p in PATHS])
+    tr = jaxik.sample(batch, STEPS, DT, SPEED)
+    return [jaxik.Trajectory(t=tr.t[i], r=tr.r[i], a=tr.a[i], b=tr.b[i], s=tr.s[i]) for i in range(len(PATHS))]
+
+
+SETTINGS = [jaxik.Settings(gen=jaxik.GeneratorParams(enabled=False))] + [
+    jaxik.Settings(gen=jaxik.GeneratorParams(J_th=j, q7_dot=v)) for j, v in GRID
+]
+
+
+def _stack(xs):
+    return jax.tree.map(lambda *x: np.stack([np.asarray(v) for v in x]), *xs)
+
+
+@pytest.fixture(scope="module")
+def runs(trajectories) -> pd.DataFrame:
+    metrics, settings, ids, sidx = [], [], [], []
+    for i, traj in enumerate(trajectories):
+        for k, s in enumerate(SETTINGS):
+            metrics.append(jaxik.simulate(traj, s.arm, s.gen, s.drive, s.metric).metrics)
+            settings.append(s)
+            ids.append(i)
+            sidx.append(k)
+    n = len(ids)
+    cols = {"trajectory": np.asarray(ids), "family": np.full(n, "planar"), "seed": np.zeros(n, int),
+            "setting": np.asarray(sidx)}
+    cols.update(settings_columns(_stack(settings)))
+    cols.update(metrics_columns(_stack(metrics)))
+    return pd.DataFrame(cols)
+
+
+@pytest.fixture(scope="module")
+def sweep_dir(runs, tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("sweep")
+    runs.to_parquet(d / "runs.parquet")
+    return d
+
+
+@pytest.fixture(scope="module")
+def paper_runs(trajectories):
+    if _paper.paper_source() is not None:
+        traj = _paper.paper_trajectory(SPEED, DT)
+    else:  # stand-in: a line across x = 0, where the fixed base's wrist flips
+        traj = trajectories[1]
+    return (jaxik.simulate(traj, gen=jaxik.GeneratorParams(enabled=False)),
+            jaxik.simulate(traj, gen=jaxik.GeneratorParams()))
+
+
+# ---------------------------------------------------------------- independent numbers
+def wilson95(k: int, n: int):
+    z = 1.959963984540054
+    p = k / n
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(c - h, 0.0), min(c + h, 1.0)
+
+
+def rate_text(k: int, n: int) -> str:
+    lo, hi = wilson95(k, n)
+    return f"{100 * k / n:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+
+RATE_COLS = {"clean %": "clean", "jump %": "has_jump", "violation %": "has_violation",
+             "dead end %": "dead_end", "unreachable %": "unreachable"}
+
+
+def expected_rows(runs: pd.DataFrame) -> dict[int, dict[str, str]]:
+    out = {}
+    for s, g in runs.groupby("setting"):
+        n = len(g)
+        row = {"n": str(n)}
+        for head, col in RATE_COLS.items():
+            row[f"{head} [95 % CI]"] = rate_text(int(g[col].sum()), n)
+        for col, title in (("base_travel", "base travel (m)"), ("contour_max", "contour error (m)")):
+            x = g[col].astype(float)
+            for stat, v in (("median", x.median()), ("p95", x.quantile(0.95)), ("max", x.max())):
+                row[f"{title} {stat}"] = f"{v:.4g}"
+        out[int(s)] = row
+    return out
+
+
+def md_table(md: str) -> tuple[list[str], list[list[str]]]:
+    lines = md.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("| setting |"))
+    split = lambda line: [c.strip() for c in line.strip().strip("|").split(" | ")]  # noqa: E731
+    header = split(lines[start])
+    rows = []
+    for line in lines[start + 2:]:
+        if not line.startswith("|"):
+            break
+        rows.append(split(line))
+    return header, rows
+
+
+def check_table(md: str, runs: pd.DataFrame):
+    header, rows = md_table(md)
+    want = expected_rows(runs)
+    assert len(rows) == len(want) == 5
+    for r in rows:
+        cells = dict(zip(header, r))
+        exp = want[int(cells["setting"])]
+        for key, value in exp.items():
+            assert cells[key] == value, (cells["setting"], key)
+    labels = {int(dict(zip(header, r))["setting"]): dict(zip(header, r))["method and parameters"] for r in rows}
+    assert labels[0] == "fixed"
+    assert labels[1] == "relay J_th=0.8 q7_dot=0.2" and labels[4] == "relay J_th=0.9 q7_dot=0.4"
+    return labels
+
+
+# ---------------------------------------------------------------- tests
+def test_cli_report_numbers_equal_the_parquet(sweep_dir, runs):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    res = subprocess.run([sys.executable, "-m", "reports", str(sweep_dir)], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    md = (sweep_dir / "report.md").read_text()
+    html = (sweep_dir / "report.html").read_text()
+    labels = check_table(md, runs)
+
+    # Figures: written next to report.md and linked; embedded (not linked) in the html.
+    linked = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    assert {"figures/heatmap_planar.png", "figures/fixed_vs_relay.png", "figures/distributions.png"} <= set(linked)
+    for f in linked:
+        assert (sweep_dir / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    srcs = re.findall(r"""(?:src|href)\s*=\s*["']([^"']*)""", html)
+    assert len(srcs) == len(linked) and all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert "<link" not in html and "<script" not in html
+    for cell in expected_rows(runs)[0].values():
+        assert f"<td>{cell}</td>" in html
+
+    # The findings quote the same numbers: the best relay setting (highest Wilson lower
+    # bound, ties broken by the rate and then by the smaller median base travel).
+    relay = runs[runs["method"] == "relay"]
+    stats = relay.groupby("setting").agg(k=("clean", "sum"), n=("clean", "size"),
+                                         travel=("base_travel", "median"))
+    stats["lo"] = [wilson95(int(k), int(n))[0] for k, n in zip(stats["k"], stats["n"])]
+    stats["p"] = stats["k"] / stats["n"]
+    best = stats.assign(t=-stats["travel"]).sort_values(["lo", "p", "t"], ascending=False).index[0]
+    kb, nb = int(stats.loc[best, "k"]), int(stats.loc[best, "n"])
+    assert (f"The best relay setting is {labels[best]}: clean completion {rate_text(kb, nb)} "
+            f"over {nb} trajectories.") in md
+    fixed = runs[runs["method"] == "fixed"]
+    kf, nf = int(fixed["clean"].sum()), len(fixed)
+    diff = 100 * (kb / nb - kf / nf)
+    assert f"clean completion {rate_text(kb, nb)} against {rate_text(kf, nf)} ({diff:+.1f} points [" in md
+    assert f"At the fixed base (fixed), {int((~fixed['clean']).sum())} of {nf} runs" in md
+    assert f"{int(fixed['unreachable'].sum())} stop because the pose is out of reach" in md
+    ch = relay.groupby("setting")["base_direction_changes"].median()
+    top = ch.sort_values(ascending=False, kind="stable")
+    assert f"chatters most (base direction changes, i.e. reversals of the vehicle) at {labels[top.index[0]]} " \
+           f"(median {top.iloc[0]:.4g} direction changes" in md
+
+
+def test_build_report_api_with_paper_runs(sweep_dir, runs, paper_runs, tmp_path):
+    shutil.copy(sweep_dir / "runs.parquet", tmp_path / "runs.parquet")
+    out = reports.build_report(tmp_path, paper_runs=paper_runs)
+    assert out["md"] == tmp_path / "report.md" and out["html"].is_file()
+    check_table(out["md"].read_text(), runs)
+
+    summ = out["summary"].set_index("setting")
+    for s, g in runs.groupby("setting"):
+        k, n = int(g["has_violation"].sum()), len(g)
+        assert summ.loc[s, "violation_rate"] == k / n
+        assert summ.loc[s, "violation_lo"] == pytest.approx(wilson95(k, n)[0], abs=1e-12)
+        assert summ.loc[s, "contour_max_p95"] == pytest.approx(g["contour_max"].astype(float).quantile(0.95), rel=1e-12)
+
+    # Every finding is in the findings markdown and in the report; robust settings are
+    # exactly those whose Wilson lower bound reaches the level.
+    md = out["md"].read_text()
+    for f in out["findings"]:
+        assert f["text"] in out["findings_md"] and f["text"] in md
+    robust = [f for f in out["findings"] if f["topic"] == "robust" and f["values"]["method"] == "relay"][0]
+    lows = {s: wilson95(int(g["clean"].sum()), len(g))[0] for s, g in runs[runs["method"] == "relay"].groupby("setting")}
+    assert sorted(robust["values"]["robust_settings"]) == sorted(s for s, lo in lows.items() if lo >= 0.9)
+
+    # The seed's scenario: both runs drawn, events read from the histories.
+    assert {p.name for p in out["figures"]} >= {"paper_fixed.png", "paper_relay.png"}
+    paper = {f["values"]["method"]: f for f in out["findings"] if f["topic"] == "paper"}
+    for method, run in zip(("fixed", "relay"), paper_runs):
+        v = paper[method]["values"]
+        assert len(v["jumps"]) == int(np.asarray(run.jump).sum())
+        assert v["completed"] == bool(run.metrics.completed)
+        assert v["base_travel"] == pytest.approx(float(run.metrics.base_travel))
+        for j, iv in v["violations"].items():
+            i = int(j[1:]) - 1
+            steps = int(np.asarray(run.violation)[:, i].sum())
+            assert steps == sum(round((b - a) / DT) + 1 for a, b in iv)
+    fixed_jumps = paper["fixed"]["values"]["jumps"]
+    if fixed_jumps:
+        e = fixed_jumps[0]
+        assert f"{e['joint']} {e['dq']:+.2f} rad at {e['time']:.2f} s" in md
+
+
+def test_several_families_and_no_grid(runs, tmp_path):
+    # Two families, and only J_th varies in the second: its heatmap is skipped with a note.
+    a = runs.copy()
+    b = runs[runs["J_th"].isin([0.8]) | (runs["method"] == "fixed")].copy()
+    b = b[(b["method"] == "fixed") | np.isclose(b["q7_dot"], 0.4)]
+    b["family"] = "other"
+    two = pd.concat([a, b], ignore_index=True)
+    two.to_parquet(tmp_path / "runs.parquet")
+    out = reports.build_report(tmp_path)
+    md = out["md"].read_text()
+    assert "| family | setting |" in md
+    assert any("other: no J_th × q7_dot grid" in n for n in out["notes"])
+    assert [p.name for p in out["figures"] if p.name.startswith("heatmap")] == ["heatmap_planar.png"]
+    assert "## other" in out["findings_md"] and "## planar" in out["findings_md"]
+    over = out["findings"][0]["text"]
+    assert "planar: 8 trajectories × 5 settings (1 fixed, 4 relay)" in over
+    assert "other: 8 trajectories × 2 settings (1 fixed, 1 relay)" in over
+
+    # Without the engine's identifiers a setting is a combination of setting columns,
+    # and stop reasons may come as codes.
+    bare = runs.drop(columns=["setting", "family", "trajectory", "seed"])
+    bare["stop_reason"] = bare["stop_reason"].map({r: i for i, r in enumerate(jaxik.STOP_REASONS)})
+    d = tmp_path / "bare"
+    d.mkdir()
+    out = reports.build_report(d, runs=bare)
+    check_table(out["md"].read_text(), runs)
+
+
+def test_newcombe_matches_the_published_example():
+    # Newcombe (1998), Stat. Med. 17:873, table II, example (a): 56/70 − 48/80, method 10.
+    d, lo, hi = _analysis.newcombe(56, 70, 48, 80)
+    assert d == pytest.approx(0.2)
+    assert lo == pytest.approx(0.0524, abs=1e-4) and hi == pytest.approx(0.3339, abs=1e-4)
+
+
+def test_bad_input_exits_2_with_a_clear_message(runs, tmp_path, capsys):
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    res = subprocess.run([sys.executable, "-m", "reports", str(tmp_path)], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2
+    assert "runs.parquet: no runs table here" in res.stderr
+    assert not (tmp_path / "report.html").exists()
+
+    cases = {
+        "garbage": (b"not a parquet file", "cannot be read as a parquet table"),
+        "columns": (runs.drop(columns=["contour_max", "jumps_q4"]), "missing column(s) contour_max, jumps_q4"),
+        "empty": (runs.iloc[:0], "the table has no rows"),
+        "method": (runs.assign(method="hover"), "column 'method' holds ['hover']"),
+        "nan": (runs.assign(base_travel=np.nan), "column 'base_travel' must be numeric"),
+    }
+    for name, (content, message) in cases.items():
+        d = tmp_path / name
+        d.mkdir()
+        if isinstance(content, bytes):
+            (d / "runs.parquet").write_bytes(content)
+        else:
+            content.to_parquet(d / "runs.parquet")
+        assert cli_main([str(d)]) == 2, name
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and message in err, (name, err)
+        assert not (d / "report.md").exists()
+    with pytest.raises(reports.ReportError, match="no such directory"):
+        reports.build_report(tmp_path / "nowhere")
+
+
+def test_paper_family_is_resimulated_with_the_sweeps_settings(runs, trajectories, tmp_path, monkeypatch):
+    # A stand-in for jaxik.paper_path(): 0.8955 m at 0.3 m/s and dt = 0.01 gives the same
+    # 300 steps as the other runs, so simulate is not compiled again.
+    stand_in = _path(1.2, [-0.45, 0.4], 0.0, [0.44775, 0.44775], [0.0, 0.0])
+    monkeypatch.setattr(jaxik, "paper_path", lambda: stand_in, raising=False)
+    (tmp_path / "meta.json").write_text('{"dt": 0.01}')
+    runs.assign(family="paper").to_parquet(tmp_path / "runs.parquet")
+    out = reports.build_report(tmp_path)
+    paper = {f["values"]["method"]: f["values"] for f in out["findings"] if f["topic"] == "paper"}
+    # No seed setting in the grid: its first relay setting (J_th 0.8, q7_dot 0.2) and the fixed base.
+    traj = jaxik.sample(stand_in, STEPS, DT, SPEED)
+    for method, gen in (("fixed", jaxik.GeneratorParams(enabled=False)),
+                        ("relay", jaxik.GeneratorParams(J_th=0.8, q7_dot=0.2))):
+        m = jaxik.simulate(traj, gen=gen).metrics
+        assert paper[method]["base_travel"] == pytest.approx(float(m.base_travel))
+        assert len(paper[method]["jumps"]) == int(np.sum(m.jumps))
+        assert paper[method]["stop_reason"] == jaxik.STOP_REASONS[int(m.stop_reason)]
+    assert (tmp_path / "figures" / "paper_relay.png").is_file()
