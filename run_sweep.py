@@ -74,6 +74,9 @@ def main(argv=None) -> int:
             return fail(f"--process-id {args.process_id}: must lie in [0, {args.num_processes})")
         if ":" not in args.coordinator:
             return fail(f"--coordinator {args.coordinator!r}: must be HOST:PORT")
+    if (multi or args.distributed) and not (args.out or args.resume):
+        return fail("a multi-process run needs --out DIR (or --resume DIR): the same folder, on a file system "
+                    "shared by every process")
 
     # Validate the sweep before JAX starts or anything is compiled.
     from jaxik._sweep import SweepError, load_sweep
@@ -94,11 +97,6 @@ def main(argv=None) -> int:
 
     import jax
 
-    if args.device:
-        jax.config.update("jax_platforms", "cuda" if args.device == "gpu" else "cpu")
-    from jaxik._batch import use_host_devices
-
-    use_host_devices()
     cache = os.environ.get("JAXIK_CACHE", str(Path.home() / ".cache" / "jaxik" / "xla"))
     if cache != "off":
         jax.config.update("jax_compilation_cache_dir", cache)
@@ -107,15 +105,20 @@ def main(argv=None) -> int:
     from jaxik import _distributed as dist
     from jaxik._runner import RunError
 
+    # The platform, the CPU device count and the multi-process runtime must all be set
+    # before JAX starts its backends; start() does them in that order, then starts them.
     try:
-        group = dist.start(args.coordinator, args.num_processes, args.process_id, args.distributed, args.connect_timeout)
+        group = dist.start(args.coordinator, args.num_processes, args.process_id, args.distributed,
+                           args.connect_timeout, device=args.device)
     except dist.DistributedError as e:
         return fail(str(e))
     try:
         return run(args, sweep, out, group)
     except (RunError, dist.DistributedError) as e:
+        group.abort(str(e))
         return fail(str(e))
     except KeyboardInterrupt:
+        group.abort("interrupted")
         print(f"\ninterrupted: finished chunks are kept in {out}/parts; complete the run with\n"
               f"  python run_sweep.py {args.sweep} --resume {out}", file=sys.stderr)
         return 130
@@ -129,11 +132,14 @@ def run(args, sweep, out: Path, group) -> int:
     from jaxik import _runner as R
 
     t_start = time.perf_counter()
-    if group.process_id == 0:
-        R.prepare_folder(out, sweep, force=args.force, resume=bool(args.resume))
-    group.agree(sweep.fingerprint(), out)  # every process: same sweep, folder ready
+    all_tasks = R.tasks(sweep)
 
-    todo = R.my_tasks(sweep, group.process_id, group.num_processes)
+    def prepare():  # process 0 only, once every process has shown the same sweep
+        R.prepare_folder(out, sweep, force=args.force, resume=bool(args.resume))
+        return [i for i, t in enumerate(all_tasks) if not (out / R.PARTS / t.part_name(sweep)).is_file()]
+
+    pending = group.agree(sweep.fingerprint(), prepare, out)
+    todo = [all_tasks[i] for i in group.share(pending)]
     total = len(todo) * 0
     from jaxik._batch import BatchPlan
 

@@ -35,7 +35,7 @@ from ._table import metrics_columns, settings_columns
 from ._trajectory import Trajectory
 
 DEFAULT_CHUNK = 4096
-DEFAULT_UNROLL = 8
+DEFAULT_UNROLL = 1
 
 
 # ---------------------------------------------------------------- devices
@@ -150,6 +150,12 @@ class BatchPlan:
         return np.arange(chunk * self.chunk_size, min((chunk + 1) * self.chunk_size, self.n_rows))
 
 
+def make_plan(n_paths: int, n_set: int, chunk_size: int) -> BatchPlan:
+    """A plan whose chunks are no larger than the whole batch (a small sweep is not
+    padded up to a large default chunk)."""
+    return BatchPlan(n_paths, n_set, max(1, min(chunk_size, n_paths * n_set)))
+
+
 def _resolve_family(family):
     if isinstance(family, str):
         return family_from_name(family)
@@ -224,7 +230,7 @@ def iter_batch(
     validate(n_paths, steps, dt, chunk_size)
     table = stack_settings(Settings() if settings is None else settings)
     dtype_name = _resolve_dtype(dtype)
-    plan = BatchPlan(int(n_paths), n_settings(table), int(chunk_size))
+    plan = make_plan(int(n_paths), n_settings(table), int(chunk_size))
     scols = pd.DataFrame(settings_columns(table))
     todo = range(plan.n_chunks) if chunks is None else chunks
     for c in todo:

@@ -40,6 +40,9 @@ def _scale(u, rng: Range):
 
 # Each family draws all its numbers with one call of the PRNG on one key: a threefry
 # instance per draw would multiply the compile time of the kernel several times.
+def _draw(key, shape, dtype):
+    # Always float32 draws, cast after: path i is the same path in float32 and float64.
+    return jax.random.uniform(key, shape, jnp.float32).astype(dtype)
 
 
 @dataclass(frozen=True)
@@ -112,7 +115,7 @@ class SeedLike:
     def sample(self, key, dtype) -> Path:
         n = int(self.segments)
         n_lines = (n + 1) // 2
-        u = jax.random.uniform(key, (4 + 2 * n + n_lines + Orientation.n_draws,), dtype)
+        u = _draw(key, (4 + 2 * n + n_lines + Orientation.n_draws,), dtype)
         total = _scale(u[0], self.length)
         w = 0.5 + u[4:4 + n]
         lengths = total * w / jnp.sum(w)
@@ -153,7 +156,7 @@ class Spline:
 
     def sample(self, key, dtype) -> Path:
         k = int(self.waypoints)
-        u = jax.random.uniform(key, (3 * k + Orientation.n_draws,), dtype)
+        u = _draw(key, (3 * k + Orientation.n_draws,), dtype)
         lo = jnp.asarray([self.x[0], self.y[0], self.z[0]], dtype)
         hi = jnp.asarray([self.x[1], self.y[1], self.z[1]], dtype)
         wp = lo + (hi - lo) * u[: 3 * k].reshape(k, 3)

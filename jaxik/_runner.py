@@ -40,10 +40,14 @@ class Task:
         return f"{sweep.families[self.family_index].name}-{self.chunk:05d}.parquet"
 
 
-def tasks(sweep: Sweep) -> list[Task]:
-    from ._batch import BatchPlan
+def sweep_plan(sweep: Sweep):
+    from ._batch import make_plan
 
-    plan = BatchPlan(sweep.trajectories, len(sweep.settings), sweep.chunk_size)
+    return make_plan(sweep.trajectories, len(sweep.settings), sweep.chunk_size)
+
+
+def tasks(sweep: Sweep) -> list[Task]:
+    plan = sweep_plan(sweep)
     return [Task(f, c) for f in range(len(sweep.families)) for c in range(plan.n_chunks)]
 
 
@@ -128,11 +132,11 @@ def compute(out: FsPath, sweep: Sweep, todo: list[Task], progress=None) -> dict:
     """Compute the tasks not yet on disk, writing one part file per chunk as it finishes."""
     import jax.numpy as jnp  # noqa: F401  (backend initialised by the caller)
 
-    from ._batch import BatchPlan, assemble, run_chunk, stack_settings
+    from ._batch import assemble, run_chunk, stack_settings
     from ._table import settings_columns
 
     table = stack_settings(sweep.build_settings())
-    plan = BatchPlan(sweep.trajectories, len(sweep.settings), sweep.chunk_size)
+    plan = sweep_plan(sweep)
     sframe = pd.DataFrame(settings_columns(table))
     labels = _setting_frame(sweep)["label"].to_numpy()
     parts = out / PARTS

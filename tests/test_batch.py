@@ -1,0 +1,186 @@
+"""The batch engine against simulate (streaming vs full history), chunking, ids, bad input."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pandas as pd
+import pytest
+
+import jaxik
+from jaxik._table import metrics_columns
+
+STEPS = 400
+DT = 0.02
+CHUNK = 12  # 36 rows per family: three chunks, so chunking is exercised
+
+
+def _settings():
+    base = jaxik.Settings()
+    fixed = dataclasses.replace(base, gen=jaxik.GeneratorParams(enabled=False))
+    fast = jaxik.Settings(
+        gen=jaxik.GeneratorParams(J_th=0.8, q7_dot=0.5, dq7=0.02),
+        drive=jaxik.DriveParams(omega_max=np.full(6, 0.8), v7_max=0.4),
+        metric=jaxik.MetricParams(jump_speed=5.0, reversal_band=0.05),
+        tool_speed=0.25,
+    )
+    subset = jaxik.Settings(gen=jaxik.GeneratorParams(indicators=np.array([True, False, False, True, False, True])),
+                            arm=jaxik.ArmParams(q7_max=1.0))
+    return [fixed, base, fast, subset]
+
+
+FAMILIES = [
+    jaxik.SeedLike(orientation=jaxik.Orientation(probability=0.5, angle=(0.3, 1.0))),
+    jaxik.Spline(),
+]
+
+
+@pytest.fixture(scope="module")
+def batch64():
+    sets = _settings()
+    frames = [jaxik.run_batch(f, 9, sets, seed=3, steps=STEPS, dt=DT, dtype="float64", chunk_size=CHUNK) for f in FAMILIES]
+    return sets, frames
+
+
+def _compare(row, metrics, where):
+    cols = metrics_columns(jax.tree.map(lambda x: np.asarray(x)[None], metrics))
+    for k, v in cols.items():
+        a, b = v[0], row[k]
+        if isinstance(a, str) or np.asarray(a).dtype == object:
+            assert a == b, (where, k, a, b)
+        elif np.asarray(a).dtype.kind in "biu":
+            assert int(a) == int(b), (where, k, a, b)
+        else:
+            assert abs(float(a) - float(b)) <= 1e-9, (where, k, a, b)
+
+
+def test_streaming_metrics_equal_simulate_histories(batch64):
+    sets, frames = batch64
+    n = 0
+    with jax.enable_x64(True):
+        for fam, df in zip(FAMILIES, frames):
+            for j, st in enumerate(sets):
+                traj = jaxik.sample_paths(fam, 3, np.arange(9), STEPS, DT, speed=float(st.tool_speed), dtype="float64")
+                for i in range(9):
+                    run = jaxik.simulate(traj[i], st.arm, st.gen, st.drive, st.metric)
+                    row = df[(df.trajectory == i) & (df.setting == j)].iloc[0]
+                    _compare(row, run.metrics, (fam.name, i, j))
+                    n += 1
+    assert n == 72
+    both = pd.concat(frames)
+    # The comparison is only worth something if the rows cover every outcome.
+    assert set(both.stop_reason) == {"none", "dead end", "unreachable"}
+    assert both.has_jump.any() and both.has_violation.any() and both.clean.any()
+
+
+def test_table_has_every_setting_and_no_nan(batch64):
+    sets, frames = batch64
+    df = frames[0]
+    assert len(df) == 9 * len(sets)
+    assert list(df.row) == list(range(len(df)))
+    assert (df.groupby("setting").trajectory.apply(sorted).apply(list) == [list(range(9))] * 4).all()
+    assert list(df.drop_duplicates("setting").method) == ["fixed", "relay", "relay", "relay"]
+    assert df.drop_duplicates("setting").J_th.tolist() == [0.9, 0.9, 0.8, 0.9]
+    assert df.drop_duplicates("setting")[["J1_on", "J2_on", "J4_on"]].values.tolist()[3] == [True, False, True]
+    numeric = df.select_dtypes(include=[np.number])
+    assert np.isfinite(numeric.to_numpy(float)).all()
+    assert (df[df.method == "fixed"].base_travel == 0).all()
+    assert (df[df.method == "fixed"].stop_reason != "dead end").all()
+
+
+def test_a_chunk_alone_gives_the_same_rows(batch64):
+    sets, frames = batch64
+    # The last chunk (rows 24..35) computed on its own, with the same kernel shape.
+    (c, alone), = jaxik.iter_batch(FAMILIES[0], 9, sets, seed=3, steps=STEPS, dt=DT, dtype="float64",
+                                   chunk_size=CHUNK, chunks=[2])
+    assert c == 2
+    pd.testing.assert_frame_equal(alone, frames[0].iloc[24:36].reset_index(drop=True))
+
+
+def test_float32_engine_agrees_with_float64(batch64):
+    sets, frames = batch64
+    a = jaxik.run_batch(FAMILIES[0], 9, sets, seed=3, steps=STEPS, dt=DT, chunk_size=CHUNK, dtype="float32")
+    c = frames[0]
+    assert a.contour_max.dtype == np.float32 and c.contour_max.dtype == np.float64
+    # The fixed base is a continuous function of the path: same events, reals to float32 rounding.
+    f = (a.method == "fixed").to_numpy()
+    for col in ("stop_step", "jumps", "violation_steps", "n_emitted"):
+        np.testing.assert_array_equal(a[col][f], c[col][f])
+    np.testing.assert_allclose(a.contour_max[f], c.contour_max[f], atol=2e-4)
+    # The relay is a bang-bang rule: a rounding difference can flip one decision and the
+    # runs part ways, so only most of them agree exactly.
+    same = (a.stop_step == c.stop_step) & (a.jumps == c.jumps)
+    assert same[~f].mean() >= 0.7
+
+
+def test_path_i_depends_only_on_seed_and_i():
+    one = jaxik.sample_paths("spline", 7, [5], 50, DT)
+    many = jaxik.sample_paths("spline", 7, np.arange(8), 50, DT)
+    np.testing.assert_array_equal(np.asarray(one.r[0]), np.asarray(many.r[5]))
+    other = jaxik.sample_paths("spline", 8, [5], 50, DT)
+    assert not np.allclose(np.asarray(other.r[0]), np.asarray(one.r[0]))
+    assert one.r.shape == (1, 50, 3) and one.t.shape == (1, 50)
+    # Constant tool speed along the path: arc length grows by v·dt per step.
+    s = np.asarray(many.s)
+    ds = np.diff(s, axis=1)
+    moving = ds > 0
+    assert np.allclose(ds[moving][:-8], 0.3 * DT, rtol=1e-4)
+    chord = np.linalg.norm(np.diff(np.asarray(many.r), axis=1), axis=-1)
+    assert np.allclose(chord[moving], ds[moving], rtol=2e-2)
+
+
+def test_paths_leave_the_fixed_base_reach():
+    traj = jaxik.sample_paths("seed_like", 0, np.arange(64), 3001, 0.01)
+    x_end = np.asarray(traj.r[:, -1, 0])
+    # W must stay within L2 + L3 = 1.4 m of the shoulder with a fixed base: many paths go beyond.
+    assert (x_end > 1.6).mean() > 0.3
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(n_paths=0), "n_paths"),
+        (dict(steps=1), "steps"),
+        (dict(dt=-0.01), "dt"),
+        (dict(family="helix"), "unknown path family 'helix'"),
+        (dict(settings=[]), "at least one"),
+        (dict(chunk_size=0), "chunk_size"),
+        (dict(dtype="float16"), "float32 or float64"),
+    ],
+)
+def test_bad_input_raises_before_compiling(kwargs, match):
+    args = dict(family="seed_like", n_paths=4, steps=10, dt=0.01)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        jaxik.run_batch(**args)
+
+
+def test_bad_settings_name_the_setting():
+    with pytest.raises(ValueError, match=r"GeneratorParams.J_th must lie in \[0.0, 1.0\], got 1.5"):
+        jaxik.GeneratorParams(J_th=1.5)
+    with pytest.raises(ValueError, match=r"Settings.tool_speed"):
+        jaxik.Settings(tool_speed=-0.1)
+    with pytest.raises(ValueError, match=r"GeneratorParams.q7_dot"):
+        jaxik.GeneratorParams(q7_dot=-1.0)
+    with pytest.raises(ValueError, match=r"seed_like.length"):
+        jaxik.SeedLike(length=(3.0, 1.0))
+
+
+def test_summary_intervals():
+    df = pd.DataFrame({
+        "setting": [0] * 10 + [1] * 4, "family": "x", "method": ["fixed"] * 10 + ["relay"] * 4,
+        "clean": [True] * 3 + [False] * 7 + [True] * 4, "completed": True, "has_jump": False,
+        "has_violation": False, "dead_end": False, "unreachable": False,
+        "base_travel": np.arange(14.0), "contour_max": 0.0, "contour_rms": 0.0, "orientation_max": 0.0,
+        "progress": 1.0, "max_abs_q7": 0.0,
+    })
+    s = jaxik.summarize(df)
+    # Wilson interval of 3/10 at 95 %: (0.1078, 0.6032); of 4/4: (0.5101, 1).
+    assert s.clean_rate.tolist() == [0.3, 1.0]
+    assert np.allclose(s.clean_lo, [0.10779, 0.51009], atol=1e-4)
+    assert np.allclose(s.clean_hi, [0.60324, 1.0], atol=1e-4)
+    # Mean 4.5 of 0..9 with t(9) = 2.2622 and sd 3.0277: ±2.1659.
+    assert np.isclose(s.base_travel_mean[0], 4.5)
+    assert np.isclose(s.base_travel_mean_hi[0] - 4.5, 2.2622 * 3.02765 / np.sqrt(10), atol=2e-3)
+    assert s.base_travel_median.tolist() == [4.5, 11.5]
+    assert s.n.tolist() == [10, 4]
