@@ -140,10 +140,7 @@ def run(args, sweep, out: Path, group) -> int:
 
     pending = group.agree(sweep.fingerprint(), prepare, out)
     todo = [all_tasks[i] for i in group.share(pending)]
-    total = len(todo) * 0
-    from jaxik._batch import BatchPlan
-
-    plan = BatchPlan(sweep.trajectories, len(sweep.settings), sweep.chunk_size)
+    plan = R.sweep_plan(sweep)
     total = sum(len(plan.rows(t.chunk)) for t in todo) * sweep.steps
     bar = None
     if not args.quiet:
