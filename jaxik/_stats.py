@@ -32,8 +32,9 @@ def wilson(k, n, z: float = Z95):
     denom = 1 + z * z / safe
     centre = (p + z * z / (2 * safe)) / denom
     half = z * np.sqrt(p * (1 - p) / safe + z * z / (4 * safe * safe)) / denom
-    lo = np.where(n > 0, np.clip(centre - half, 0, 1), 0.0)
-    hi = np.where(n > 0, np.clip(centre + half, 0, 1), 1.0)
+    # The exact bounds at k = 0 and k = n are 0 and 1; rounding must not move them inside.
+    lo = np.where((n > 0) & (k > 0), np.clip(centre - half, 0, 1), 0.0)
+    hi = np.where((n > 0) & (k < n), np.clip(centre + half, 0, 1), 1.0)
     return lo, hi
 
 

@@ -244,7 +244,7 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
         raise SweepError(f"{file}: not valid TOML: {e}") from None
     for key in doc:
         if key not in RUN_KEYS and key not in SECTION_KEYS and key not in SETTING_KEYS:
-            _unknown(file, "", key, set(RUN_KEYS) | SECTION_KEYS)
+            _unknown(file, "", key, set(RUN_KEYS) | SECTION_KEYS | set(SETTING_KEYS))
     run = {k: doc[k] for k in RUN_KEYS if k in doc}
     for k, v in (overrides or {}).items():
         if v is not None:

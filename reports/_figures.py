@@ -135,7 +135,7 @@ def fixed_vs_relay(summ: pd.DataFrame) -> tuple[list[FigureOut], list[str]]:
             p = np.array([r[f"{k}_rate"] for k in RATE_NAMES], float)
             lo = np.array([r[f"{k}_lo"] for k in RATE_NAMES], float)
             hi = np.array([r[f"{k}_hi"] for k in RATE_NAMES], float)
-            ax.bar(x + (i - (len(series) - 1) / 2) * w, p, w, yerr=np.vstack([p - lo, hi - p]), capsize=3,
+            ax.bar(x + (i - (len(series) - 1) / 2) * w, p, w, yerr=np.clip(np.vstack([p - lo, hi - p]), 0, None), capsize=3,
                    color=color, label=f"{name}: {r['label']} (n={int(r['n'])})")
         ax.set_xticks(x, [RATE_TITLES[k] for k in RATE_NAMES])
         ax.set_ylim(0, 1.05)

@@ -1,0 +1,116 @@
+"""Sweep files: the shipped ones parse; bad ones are refused with file, key and value."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import jaxik
+from jaxik import SweepError, load_sweep, parse_sweep
+
+SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
+
+
+def test_shipped_sweeps_parse():
+    d = load_sweep(SWEEPS / "default.toml")
+    assert d.name == "default" and d.trajectories == 1000 and d.steps == 3001
+    assert [s["method"] for s in d.settings] == ["fixed", "relay"] + ["relay"] * 4
+    assert [(s.get("J_th"), s.get("q7_dot")) for s in d.settings[2:]] == [(0.8, 0.15), (0.8, 0.6), (0.95, 0.15), (0.95, 0.6)]
+    p = load_sweep(SWEEPS / "paper.toml")
+    assert [f.name for f in p.families] == ["paper"] and p.dtype == "float64"
+    r = load_sweep(SWEEPS / "robustness.toml")
+    assert [f.name for f in r.families] == ["seed_like", "spline"]
+    assert len(r.settings) == 1 + 4 * 4 * 3 and r.trajectories == 1024
+    assert r.families[0].orientation.probability == 0.3
+
+
+def test_settings_are_built_from_the_keys():
+    sw = parse_sweep("""
+trajectories = 3
+steps = 50
+[settings]
+omega_max = 2.0
+q3_max = 1.2
+[grid]
+method = ["fixed", "relay"]
+indicators = [["J1", "J6"], ["J4"]]
+""")
+    assert len(sw.settings) == 4
+    st = sw.build_settings()
+    assert [bool(s.gen.enabled) for s in st] == [False, False, True, True]
+    np.testing.assert_array_equal(st[0].gen.indicators, [True, False, False, False, False, True])
+    np.testing.assert_array_equal(st[1].gen.indicators, [False, False, False, True, False, False])
+    np.testing.assert_allclose(st[0].drive.omega_max, 2.0)
+    np.testing.assert_allclose(st[0].arm.q_max, [np.pi / 2, np.pi / 2, 1.2, np.pi / 2, np.pi / 2, np.pi / 2])
+
+
+def test_random_axes_are_seeded_and_in_range():
+    text = """
+seed = 4
+[random]
+dq7 = { dist = "loguniform", low = 0.001, high = 0.1, count = 5 }
+J_th = { low = 0.8, high = 0.95, count = 2 }
+"""
+    a, b = parse_sweep(text), parse_sweep(text)
+    assert len(a.settings) == 10
+    assert [s["dq7"] for s in a.settings] == [s["dq7"] for s in b.settings]
+    dq7 = sorted({s["dq7"] for s in a.settings})
+    assert len(dq7) == 5 and 0.001 <= dq7[0] and dq7[-1] <= 0.1
+    assert all(0.8 <= s["J_th"] <= 0.95 for s in a.settings)
+    c = parse_sweep(text.replace("seed = 4", "seed = 5"))
+    assert [s["dq7"] for s in c.settings] != [s["dq7"] for s in a.settings]
+    assert a.fingerprint() != c.fingerprint() and a.fingerprint() == b.fingerprint()
+
+
+@pytest.mark.parametrize(
+    "text, match",
+    [
+        ("J_thr = 0.9", r"unknown key 'J_thr' \(did you mean 'J_th'\?\)"),
+        ("[grid]\nq7dot = [0.1]", r"unknown key 'grid.q7dot' \(did you mean 'q7_dot'\?\)"),
+        ("[grid]\nJ_th = []", r"grid.J_th = \[\]: empty grid axis"),
+        ("[grid]\nJ_th = [0.5, 1.5]", r"grid.J_th\[1\] = 1.5: out of range, must lie in \[0.0, 1.0\]"),
+        ("[grid]\nJ_th = 0.9", r"grid.J_th = 0.9: a grid axis must be a list"),
+        ("q7_dot = -0.3", r"q7_dot = -0.3: out of range"),
+        ("dq7 = 0", r"dq7 = 0.0: out of range, must lie in \(0.0, inf\]"),
+        ("q7_dot = 'fast'", r"q7_dot = 'fast': must be a number"),
+        ("trajectories = 0", r"trajectories = 0: must be >= 1"),
+        ("trajectories = 2.5", r"trajectories = 2.5: must be an integer"),
+        ("steps = 1", r"steps = 1: T must be >= 2"),
+        ("dt = -0.01", r"dt = -0.01: must be > 0"),
+        ("dtype = 'float16'", r"dtype = 'float16'"),
+        ("method = 'hover'", r"method = 'hover': method must be"),
+        ("indicators = ['J7']", r"indicators = \['J7'\]"),
+        ("[family]\nname = 'helix'", r"family.name = 'helix': unknown family"),
+        ("[family]\nname = 'seed_like'\nlenght = [1, 2]", r"unknown key 'family.lenght' \(did you mean 'length'\?\)"),
+        ("[family]\nname = 'seed_like'\nlength = [3, 1]", r"family: seed_like.length must be a finite \(low, high\) pair"),
+        ("[random]\ndq7 = { low = 0.1, high = 0.01, count = 2 }", r"random.dq7: low = 0.1 > high = 0.01"),
+        ("[random]\ndq7 = { low = 0.0, high = 0.01, count = 2, dist = 'loguniform' }", r"random.dq7.low = 0.0"),
+        ("[random]\nmethod = { low = 0, high = 1, count = 2 }", r"unknown key 'random.method'"),
+        ("x = [", r"not valid TOML"),
+    ],
+)
+def test_bad_sweeps_name_file_key_and_value(text, match):
+    with pytest.raises(SweepError, match=match) as err:
+        parse_sweep(text, "sweeps/bad.toml")
+    assert str(err.value).startswith("sweeps/bad.toml: ")
+
+
+def test_group_errors_name_the_group():
+    text = """
+[[group]]
+method = "fixed"
+[[group]]
+method = "relay"
+[group.grid]
+J_th = [0.9, 2.0]
+"""
+    with pytest.raises(SweepError, match=r"group\[1\].grid.J_th\[1\] = 2.0"):
+        parse_sweep(text, "s.toml")
+
+
+def test_family_parameters_reach_the_paths():
+    sw = parse_sweep("[family]\nname = 'spline'\nwaypoints = 3\ny = [1.1, 1.2]\n")
+    fam = sw.families[0]
+    assert isinstance(fam, jaxik.Spline) and fam.waypoints == 3
+    traj = jaxik.sample_paths(fam, 0, np.arange(4), 20, 0.01)
+    assert (np.asarray(traj.r[..., 1]) >= 1.1 - 0.2).all()
