@@ -42,13 +42,15 @@ DEFAULT_UNROLL = 1
 def use_host_devices(n: int | None = None) -> int:
     """Ask for one CPU device per core (or ``n``) before JAX starts its backends.
 
-    Respects a user's ``XLA_FLAGS`` that already sets a host device count, and does
-    nothing once the backends are running. Returns the number of local devices JAX
+    Respects a host device count the user already chose (``XLA_FLAGS`` or
+    ``jax_num_cpu_devices``), and does nothing once the backends are running (then the
+    batch uses whatever devices there are). Returns the number of local devices JAX
     will have (or has).
     """
     flags = os.environ.get("XLA_FLAGS", "")
     initialized = jax._src.xla_bridge.backends_are_initialized()  # noqa: SLF001
-    if not initialized and "xla_force_host_platform_device_count" not in flags:
+    chosen = "xla_force_host_platform_device_count" in flags or jax.config.jax_num_cpu_devices != -1
+    if not initialized and (n is not None or not chosen):
         jax.config.update("jax_num_cpu_devices", int(n or os.cpu_count() or 1))
     return jax.local_device_count()
 
@@ -228,6 +230,8 @@ def iter_batch(
     """
     fam = _resolve_family(family)
     validate(n_paths, steps, dt, chunk_size)
+    if devices is None:
+        use_host_devices()
     table = stack_settings(Settings() if settings is None else settings)
     dtype_name = _resolve_dtype(dtype)
     plan = make_plan(int(n_paths), n_settings(table), int(chunk_size))

@@ -30,6 +30,14 @@ def reach_tolerance(dtype) -> float:
     return 1e-12 if jnp.dtype(dtype) == jnp.float64 else 2e-6
 
 
+def sin_q5_eps(dtype) -> float:
+    """|sin q5| below this is the third singular position (q4 = 0).
+
+    MODEL.md's ~1e-12 in float64; in float32 the rounding of |sin q5| is ~1e-7, so the
+    threshold is 3e-5 (the pose error of taking q4 = 0 there is below 2·3e-5)."""
+    return SIN_Q5_EPS if jnp.dtype(dtype) == jnp.float64 else 3e-5
+
+
 def wrap(x):
     """Wrap angles to ``(-π, π]``."""
     return PI - jnp.remainder(PI - x, 2 * PI)
@@ -172,22 +180,28 @@ def ik(
     # wraps to +π); for a vertical a (α undefined) it gives sign(0) = +1.
     num4 = -ax * c1 - ay * s1
     s_alpha = _sign(num4)
-    c5 = jnp.clip(-ax * s1 * cp + ay * c1 * cp + az * sp, -1, 1)
-    abs_sin5 = jnp.sqrt((1 - c5) * (1 + c5))
-    q5 = s_alpha * fm.atan2(abs_sin5, c5)  # sign(α) arccos(c5)
-    sin5 = s_alpha * abs_sin5
-    k = az - sp * c5
-    singular = abs_sin5 < SIN_Q5_EPS  # third singular position: q4 = 0, q6 takes the roll
-    u = jnp.clip(num4 / jnp.where(singular, 1, sin5), -1, 1)
-    s_4 = s_alpha * _sign(k * cp)
-    c4 = jnp.where(singular, 1, u)
-    s4 = jnp.where(singular, 0, s_4 * jnp.sqrt((1 - u) * (1 + u)))
-    q4 = fm.atan2(s4, c4)  # sign(α) sign(k cos φ) arccos(u), or 0 where singular
+    # a in the forearm frame Rz(q1)·Rx(φ) is (−cos q4 sin q5, cos q5, sin q4 sin q5):
+    # num4 = cos q4 sin q5 (the seed's q4 numerator), uz = sin q4 sin q5 = k / cos φ and
+    # c5 = cos q5 (the seed's q5 argument). |sin q5| = hypot(num4, uz) keeps full
+    # precision near q5 ∈ {0, π}, where sqrt(1 − c5²) loses half the digits, and each
+    # wrist angle is atan2 of its own (sin, cos): the values of sign(α) arccos(c5),
+    # sign(α) sign(k cos φ) arccos(num4 / sin q5) and sign(β) arccos(b·c), well-conditioned.
+    uz = cp * az - sp * (ay * c1 - ax * s1)
+    c5 = -ax * s1 * cp + ay * c1 * cp + az * sp
+    abs_sin5 = jnp.hypot(num4, uz)
+    q5 = s_alpha * fm.atan2(abs_sin5, c5)
+    # Third singular position: q4 = 0, q6 takes the roll. The threshold sits far above
+    # the rounding of abs_sin5 (~1e-16 / ~1e-7) so that no evaluation of this test can
+    # disagree with another one of the same pose.
+    singular = abs_sin5 < sin_q5_eps(dtype)
+    inv = 1 / jnp.where(singular, 1, abs_sin5)
+    c4 = jnp.where(singular, 1, s_alpha * num4 * inv)
+    s4 = jnp.where(singular, 0, s_alpha * uz * inv)
+    q4 = _sign(s4) * fm.atan2(jnp.abs(s4), c4)  # sign(0) = +1: +π, never −π
 
     c = jnp.stack([c1 * s4 + s1 * sp * c4, s1 * s4 - c1 * sp * c4, cp * c4])  # joint-5 axis e5
-    beta = _dot(_cross(c, b), a)  # full triple product (MODEL.md)
-    c6 = jnp.clip(_dot(b, c), -1, 1)
-    q6 = _sign(beta) * fm.atan2(jnp.sqrt((1 - c6) * (1 + c6)), c6)  # sign(β) arccos(b·c)
+    beta = _dot(_cross(c, b), a)  # full triple product (MODEL.md): sin q6
+    q6 = _sign(beta) * fm.atan2(jnp.abs(beta), _dot(b, c))  # sign(β) arccos(b·c)
 
     q = jnp.stack([q1, q2, q3, q4, q5, q6])
     return jnp.where(reachable, q, jnp.nan), reachable

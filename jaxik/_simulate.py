@@ -90,6 +90,17 @@ def _check_type(name, value, cls):
         raise ValueError(f"{name} must be a jaxik.{cls.__name__}, got {type(value).__name__}")
 
 
+def _check_unbatched(name, value, ref):
+    # One setting per run: a batched parameter pytree is the batch engine's input.
+    leaves = jax.tree_util.tree_leaves_with_path(value)
+    for (path, x), y in zip(leaves, jax.tree.leaves(ref)):
+        if jnp.ndim(x) != jnp.ndim(y):
+            raise ValueError(
+                f"simulate runs one setting: {name}{jax.tree_util.keystr(path)} must have shape "
+                f"{jnp.shape(y)}, got {jnp.shape(x)} (batches of settings go to the batch engine)"
+            )
+
+
 def simulate(
     traj: Trajectory,
     arm: ArmParams | None = None,
@@ -116,6 +127,7 @@ def simulate(
     for name, value, cls in (("arm", arm, ArmParams), ("gen", gen, GeneratorParams),
                              ("drive", drive, DriveParams), ("metric", metric, MetricParams)):
         _check_type(name, value, cls)
+        _check_unbatched(name, value, cls())
     if jnp.ndim(traj.t) != 1:
         raise ValueError(f"simulate takes one trajectory: traj.t must be 1-D, got shape {jnp.shape(traj.t)}")
     import numpy as np
