@@ -157,7 +157,8 @@ def run(args, sweep, out: Path, group) -> int:
         return 0
     group.wait_all(timeout_s=None)
 
-    runs = R.merge(out, sweep)
+    R.merge(out, sweep)
+    runs = R.load_runs(out)
     summary = R.summarize_runs(out, runs)
     paper = R.paper_scenario(sweep) if (not args.no_recording or not args.no_report) else None
     findings = None

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
@@ -78,12 +77,11 @@ def update(
     dtype = state.q7.dtype
     gen = cast_floats(gen, dtype)
     q7 = state.q7
-    # The three probes q7, q7 + Δq7, q7 − Δq7 as one batch of three: one IK in the
-    # compiled program instead of three copies.
-    q7s = jnp.stack([q7, q7 + gen.dq7, q7 - gen.dq7])
-    qs, oks, Js, Jts = jax.vmap(lambda x: probe(pose, x, arm, gen))(q7s)
-    q, ok, J, Jt = qs[0], oks[0], Js[0], Jts[0]
-    Jp, Jm = Jts[1], Jts[2]
+    # Three separate probes, not a vmap over them: batched at the edge, a size-3 axis
+    # would be innermost and stop XLA vectorizing the IK (benchmarks/README.md).
+    q, ok, J, Jt = probe(pose, q7, arm, gen)
+    Jp = probe(pose, q7 + gen.dq7, arm, gen)[3]
+    Jm = probe(pose, q7 - gen.dq7, arm, gen)[3]
 
     over = Jt > gen.J_th
     better = jnp.minimum(Jp, Jm) < Jt

@@ -41,7 +41,7 @@ class PlanarPath:
 
     @property
     def total_length(self):
-        return self.s0[-1] + self.length[-1]
+        return self.s0[..., -1] + self.length[..., -1]
 
 
 def _advance(p, h, ds, kappa):
@@ -91,7 +91,7 @@ class SplinePath:
 
     @property
     def total_length(self):
-        return self.s_table[-1]
+        return self.s_table[..., -1]
 
 
 def _catmull_rom(wp, u):

@@ -165,16 +165,43 @@ def missing_parts(out: FsPath, sweep: Sweep) -> list[Task]:
     return [t for t in tasks(sweep) if not (out / PARTS / t.part_name(sweep)).is_file()]
 
 
-def merge(out: FsPath, sweep: Sweep) -> pd.DataFrame:
-    """Concatenate every part (in task order) into ``runs.parquet``."""
+def merge(out: FsPath, sweep: Sweep) -> None:
+    """Stream every part (in task order) into ``runs.parquet``, one part in memory at a time."""
+    import pyarrow.parquet as pq
+
     missing = missing_parts(out, sweep)
     if missing:
         raise RunError(f"{out}: {len(missing)} chunk(s) missing, e.g. {missing[0].part_name(sweep)}; "
                        f"complete them with --resume {out}")
-    frames = [pd.read_parquet(out / PARTS / t.part_name(sweep)) for t in tasks(sweep)]
-    runs = pd.concat(frames, ignore_index=True)
-    runs.to_parquet(out / "runs.parquet", index=False)
-    return runs
+    tmp = out / "runs.parquet.tmp"
+    writer = None
+    try:
+        for t in tasks(sweep):
+            table = pq.read_table(out / PARTS / t.part_name(sweep))
+            if writer is None:
+                writer = pq.ParquetWriter(tmp, table.schema)
+            writer.write_table(table.cast(writer.schema))
+    finally:
+        if writer is not None:
+            writer.close()
+    tmp.replace(out / "runs.parquet")
+
+
+# The columns that the summary, the recording's overview and the choice of the worst
+# trajectories read: loading only these keeps the end of a large sweep small.
+SUMMARY_COLUMNS = ("family", "setting", "label", "trajectory", "jumps", "base_direction_changes")
+
+
+def load_runs(out: FsPath) -> pd.DataFrame:
+    """The columns of ``runs.parquet`` that the end of a run needs."""
+    import pyarrow.parquet as pq
+
+    from ._stats import RATES, REALS
+    from ._table import SETTING_COLUMNS
+
+    names = set(pq.read_schema(out / "runs.parquet").names)
+    want = [*SUMMARY_COLUMNS, *SETTING_COLUMNS, *RATES, *REALS]
+    return pd.read_parquet(out / "runs.parquet", columns=[c for c in dict.fromkeys(want) if c in names])
 
 
 def summarize_runs(out: FsPath, runs: pd.DataFrame) -> pd.DataFrame:

@@ -1,0 +1,582 @@
+"""Throughput of the per-step pipeline: trajectory-steps per second, compile time, memory.
+
+One step of one (trajectory, setting) row = 3 IK solutions + indicators + the relay
+decision + the metric/drive update (with one FK) + evaluating the path at s = min(v t, L).
+Every configuration runs in its own subprocess, so its compile time and peak resident
+memory (``ru_maxrss``) are its own, and the host device count can differ per run.
+
+    python benchmarks/bench_step.py                  # main table (B=4096, T=3000)
+    python benchmarks/bench_step.py --layouts        # + layout / unroll / sharding / math variants
+    python benchmarks/bench_step.py --profile        # + which fused kernels dominate a step
+    python benchmarks/bench_step.py --quick          # smoke run, small sizes
+    python benchmarks/bench_step.py --batch 1024 --steps 500 --numpy-steps 50
+
+Results: a table on stdout and ``benchmarks/results/bench_step.json``. Throughput is
+measured on wall-clock time (best of the repeats); ``cpu_s`` is the process CPU time of
+that run, which shows how much of the machine the run got (the load average at the start
+is recorded too: numbers from a busy machine are pessimistic).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+DT = 0.01
+SEED = 0
+
+
+# ====================================================================== worker side
+def _setup_jax(cfg):
+    """Configure JAX before its backends start (device count must precede any use)."""
+    import jax
+
+    jax.config.update("jax_num_cpu_devices", int(cfg.get("devices", 1)))
+    if cfg.get("dtype") == "float64":
+        jax.config.update("jax_enable_x64", True)
+    return jax
+
+
+def _patch_fast_trig():
+    """Experiment: route jnp.sin/cos/hypot/arcsin/arccos/arctan2 and ``wrap`` of the core
+    modules through jaxik._fastmath (float32 polynomials; exact for float64)."""
+    import types
+
+    import jax.numpy as jnp
+
+    import jaxik._indicators as I
+    import jaxik._kinematics as K
+    import jaxik._metrics as M
+    import jaxik._paths as P
+    from jaxik import _fastmath as fm
+
+    class FastJnp(types.ModuleType):
+        def __getattr__(self, name):
+            return getattr(jnp, name)
+
+    proxy = FastJnp("jnp_fast")
+    proxy.sin, proxy.cos, proxy.hypot = fm.sin, fm.cos, fm.hypot
+    proxy.arcsin, proxy.arccos, proxy.arctan2 = fm.arcsin, fm.arccos, fm.atan2
+    for mod in (I, K, M, P):
+        mod.jnp = proxy
+    K.wrap = fm.wrap
+
+
+def _patch_exact_math():
+    """Experiment: the float32 IK with XLA's own atan2/acos/asin (no fast math)."""
+    import jax.numpy as jnp
+
+    from jaxik import _fastmath as fm
+
+    fm.atan2, fm.arccos, fm.arcsin = jnp.arctan2, jnp.arccos, jnp.arcsin
+
+
+def _patch_probes_unrolled():
+    """Experiment: the three IK probes of a step as three calls instead of a vmap over a
+    probe axis (which, under the batch vmap, makes the probe axis of size 3 the minor,
+    unvectorizable dimension of every IK array)."""
+    import jax
+    import jax.numpy as jnp
+
+    import jaxik._generator as G
+
+    class NoVmap:
+        def __getattr__(self, name):
+            return getattr(jax, name)
+
+        @staticmethod
+        def vmap(f, *args, **kwargs):
+            def g(xs):
+                outs = [f(xs[i]) for i in range(xs.shape[0])]
+                return jax.tree.map(lambda *o: jnp.stack(o), *outs)
+
+            return g
+
+    G.jax = NoVmap()
+
+
+PATCHES = {"fast_trig": _patch_fast_trig, "exact_math": _patch_exact_math, "probes_unrolled": _patch_probes_unrolled}
+
+
+def _batch(jax, B, dtype):
+    """B seed_like paths (ids 0..B-1, seed 0) and B copies of the default settings."""
+    import numpy as np
+
+    import jaxik
+    from jaxik._params import cast_floats
+
+    paths = jaxik.sample_family(jaxik.SeedLike(), SEED, np.arange(B), dtype)
+    one = jaxik.Settings()
+    settings = jax.tree.map(lambda x: np.broadcast_to(np.asarray(x), (B,) + np.shape(x)).copy(), one)
+    return paths, cast_floats(settings, dtype)
+
+
+def _fingerprint(m):
+    import numpy as np
+
+    return {
+        "n_emitted": int(np.sum(np.asarray(m.n_emitted))),
+        "completed": int(np.sum(np.asarray(m.completed))),
+        "jumps": int(np.sum(np.asarray(m.jumps))),
+    }
+
+
+def _timed(fn, args, reps):
+    """Best wall time of ``reps`` runs (and that run's CPU time) of a compiled function."""
+    import jax
+
+    best = None
+    out = None
+    for _ in range(reps):
+        c0, t0 = time.process_time(), time.perf_counter()
+        out = fn(*args)
+        jax.block_until_ready(out)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        if best is None or wall < best[0]:
+            best = (wall, cpu)
+        if wall > 30:  # one long run is measurement enough
+            break
+    return best[0], best[1], out
+
+
+def _local_kernel(jax, B, T, dtype, unroll, layout, shard):
+    """The engine's structure written out here: jit(scan(vmap(step))) or jit(vmap(scan(step)))."""
+    import jax.numpy as jnp
+
+    from jaxik import _step
+    from jaxik._paths import arc_length_at, evaluate
+
+    dt = DT
+
+    def one(carry, path, st, k, t):
+        s = arc_length_at(path, t, st.tool_speed)
+        carry, _, _ = _step.step(carry, evaluate(path, s), s, t, k, st, jnp.asarray(dt, dtype))
+        return carry
+
+    def finish(carry, path, st):
+        t_end = jnp.asarray(T - 1, dtype) * dt
+        return _step.finish(carry, arc_length_at(path, t_end, st.tool_speed), t_end, jnp.asarray(dt, dtype))
+
+    def scan_vmap(paths, settings):
+        n = paths.orientation.angle.shape[0]
+        carry0 = jax.vmap(lambda _: _step.init(dtype))(jnp.arange(n))
+
+        def body(carry, k):
+            t = k.astype(dtype) * dt
+            return jax.vmap(one, in_axes=(0, 0, 0, None, None))(carry, paths, settings, k, t), None
+
+        carry, _ = jax.lax.scan(body, carry0, jnp.arange(T, dtype=jnp.int32), unroll=unroll)
+        return jax.vmap(finish)(carry, paths, settings)
+
+    def vmap_scan(paths, settings):
+        def row(path, st):
+            def body(carry, k):
+                return one(carry, path, st, k, k.astype(dtype) * dt), None
+
+            carry, _ = jax.lax.scan(body, _step.init(dtype), jnp.arange(T, dtype=jnp.int32), unroll=unroll)
+            return finish(carry, path, st)
+
+        return jax.vmap(row)(paths, settings)
+
+    fn = {"scan_vmap": scan_vmap, "vmap_scan": vmap_scan}[layout]
+    if not shard:
+        return jax.jit(fn), None
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+    import numpy as np
+
+    mesh = Mesh(np.asarray(jax.devices()), ("rows",))
+    sharded = jax.shard_map(fn, mesh=mesh, in_specs=(P("rows"), P("rows")), out_specs=P("rows"), check_vma=False)
+    return jax.jit(sharded), NamedSharding(mesh, P("rows"))
+
+
+def _run_step_kernel(cfg):
+    """kind = engine | local: compile, run, measure."""
+    jax = _setup_jax(cfg)
+    for p in cfg.get("patches", []):
+        PATCHES[p]()
+    import jax.numpy as jnp
+
+    import jaxik
+
+    dtype = jnp.dtype(cfg["dtype"])
+    B, T = cfg["B"], cfg["T"]
+    paths, settings = _batch(jax, B, dtype)
+    if cfg["kind"] == "engine":
+        unroll = cfg.get("unroll")
+        kw = {} if unroll is None else {"unroll": unroll}
+        fn = jax.jit(lambda p, s: jaxik.batch_metrics(p, s, T, DT, **kw))
+        sharding = None
+    else:
+        fn, sharding = _local_kernel(jax, B, T, dtype, cfg["unroll"], cfg["layout"], cfg.get("shard", False))
+    if sharding is not None:
+        paths, settings = jax.device_put((paths, settings), sharding)
+    t0 = time.perf_counter()
+    compiled = fn.lower(paths, settings).compile()
+    compile_s = time.perf_counter() - t0
+    wall, cpu, m = _timed(compiled, (paths, settings), cfg.get("reps", 2))
+    return dict(compile_s=compile_s, run_s=wall, cpu_s=cpu, steps_per_s=B * T / wall, fingerprint=_fingerprint(m))
+
+
+def _run_run_batch(cfg):
+    """kind = run_batch: the product entry point (in-kernel families, shard_map, DataFrame)."""
+    jax = _setup_jax(cfg)
+    import jaxik
+
+    B, T = cfg["B"], cfg["T"]
+    kw = dict(family="seed_like", n_paths=B, seed=SEED, steps=T, dt=DT, dtype=cfg["dtype"], chunk_size=B)
+    t0 = time.perf_counter()
+    jaxik.run_batch(**kw)
+    first = time.perf_counter() - t0
+    c0, t0 = time.process_time(), time.perf_counter()
+    df = jaxik.run_batch(**kw)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return dict(compile_s=max(first - wall, 0.0), run_s=wall, cpu_s=cpu, steps_per_s=B * T / wall,
+                fingerprint={"n_emitted": int(df["n_emitted"].sum()), "completed": int(df["completed"].sum())},
+                devices_seen=jax.local_device_count())
+
+
+def _run_numpy(cfg):
+    """kind = numpy: the vectorized NumPy reference (Python loop over time)."""
+    jax = _setup_jax(dict(cfg, dtype="float64"))
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxik._reference import reference_batch
+
+    B, T = cfg["B"], cfg["T"]
+    paths, settings = _batch(jax, B, jnp.float64)
+    paths, settings = jax.tree.map(np.asarray, (paths, settings))
+    c0, t0 = time.process_time(), time.perf_counter()
+    out = reference_batch(paths, settings, T, DT)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return dict(compile_s=0.0, run_s=wall, cpu_s=cpu, steps_per_s=B * T / wall,
+                fingerprint={"n_emitted": int(out["n_emitted"].sum()), "completed": int(out["completed"].sum())})
+
+
+def _domain_poses(n, seed=1):
+    """Configurations of the MODEL.md domain and their poses (float64 NumPy)."""
+    import numpy as np
+
+    from jaxik._reference import _rot_x, _rot_y, _rot_z
+    from jaxik._reference import fk as ref_fk
+
+    rng = np.random.default_rng(seed)
+    q2 = rng.uniform(-np.pi / 2, np.pi / 2, 2 * n)
+    q3 = rng.uniform(-np.pi, 0, 2 * n)
+    keep = np.flatnonzero(0.7 * np.cos(q2) + 0.7 * np.cos(q2 + q3) > 0)[:n]
+    q = np.stack([rng.uniform(-np.pi, np.pi, 2 * n), q2, q3, *rng.uniform(-np.pi, np.pi, (3, 2 * n))], 1)[keep]
+    q7 = rng.uniform(-1, 1, len(q))
+    ones = np.ones(len(q))
+    r, a = ref_fk(q, q7, 0.4 * ones, 0.7 * ones, 0.7 * ones, 0.1 * ones)
+    # b = the final local z axis of the same chain (the reference FK returns r, a only).
+    R = _rot_z(q[:, 0]) @ _rot_x(q[:, 1]) @ _rot_x(q[:, 2]) @ _rot_y(q[:, 3]) @ _rot_z(q[:, 4]) @ _rot_y(q[:, 5])
+    return r, a, R[:, :, 2], q7
+
+
+def _run_ik(cfg):
+    """kind = ik: raw IK solutions per second, jit(vmap(ik)) on N poses (or NumPy)."""
+    jax = _setup_jax(cfg)
+    for p in cfg.get("patches", []):
+        PATCHES[p]()
+    import jax.numpy as jnp
+    import numpy as np
+
+    import jaxik
+
+    n = cfg["N"]
+    r, a, b, q7 = _domain_poses(n)
+    if cfg.get("numpy"):
+        from jaxik._reference import ik as ref_ik
+
+        best = 1e9
+        for _ in range(3):
+            c0, t0 = time.process_time(), time.perf_counter()
+            ref_ik(tuple(r.T), tuple(a.T), tuple(b.T), q7, 0.4, 0.7, 0.7, 0.1)
+            wall = time.perf_counter() - t0
+            if wall < best:
+                best, cpu = wall, time.process_time() - c0
+        return dict(compile_s=0.0, run_s=best, cpu_s=cpu, ik_per_s=n / best)
+    dtype = jnp.dtype(cfg["dtype"])
+    arm = jaxik.ArmParams()
+    args = tuple(jnp.asarray(x, dtype) for x in (r, a, b, q7))
+    fn = jax.jit(jax.vmap(lambda r, a, b, q7: jaxik.ik(r, a, b, q7, arm)))
+    t0 = time.perf_counter()
+    compiled = fn.lower(*args).compile()
+    compile_s = time.perf_counter() - t0
+    wall, cpu, _ = _timed(compiled, args, 5)
+    return dict(compile_s=compile_s, run_s=wall, cpu_s=cpu, ik_per_s=n / wall)
+
+
+def _run_prims(cfg):
+    """kind = prims: fast float32 functions vs jnp (XLA) vs NumPy on 10^7 elements."""
+    jax = _setup_jax(cfg)
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxik import _fastmath as fm
+
+    n = cfg["N"]
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, n).astype(np.float32)
+    y = rng.uniform(-1, 1, n).astype(np.float32)
+    ang = rng.uniform(-10, 10, n).astype(np.float32)
+    xj, yj, aj = jnp.asarray(x), jnp.asarray(y), jnp.asarray(ang)
+    table = {}
+    cases = {
+        "atan2": (fm.atan2, jnp.arctan2, np.arctan2, (yj, xj), (y, x)),
+        "arccos": (fm.arccos, jnp.arccos, np.arccos, (xj,), (x,)),
+        "arcsin": (fm.arcsin, jnp.arcsin, np.arcsin, (xj,), (x,)),
+        "sin": (fm.sin, jnp.sin, np.sin, (aj,), (ang,)),
+        "cos": (fm.cos, jnp.cos, np.cos, (aj,), (ang,)),
+        "wrap": (fm.wrap, lambda v: np.pi - jnp.remainder(np.pi - v, 2 * np.pi),
+                 lambda v: np.pi - np.mod(np.pi - v, 2 * np.pi), (aj,), (ang,)),
+        "hypot": (fm.hypot, jnp.hypot, np.hypot, (yj, xj), (y, x)),
+    }
+
+    def rate(f, args, jit=True):
+        g = jax.jit(f) if jit else f
+        jax.block_until_ready(g(*args))
+        best = 1e9
+        for _ in range(3):
+            t0 = time.perf_counter()
+            jax.block_until_ready(g(*args))
+            best = min(best, time.perf_counter() - t0)
+        return n / best / 1e9
+
+    for name, (fast, exact, ref, jargs, nargs) in cases.items():
+        table[name] = {"fast_f32": rate(fast, jargs), "jnp_f32": rate(exact, jargs), "numpy_f32": rate(ref, nargs, jit=False)}
+    return dict(gelem_per_s=table)
+
+
+def _run_profile(cfg):
+    """kind = profile: time per fused kernel of the engine (jax.profiler), with its op mix."""
+    import collections
+    import glob
+    import re
+    import shutil
+    import tempfile
+
+    jax = _setup_jax(cfg)
+    for p in cfg.get("patches", []):
+        PATCHES[p]()
+    import jax.numpy as jnp
+
+    import jaxik
+
+    dtype = jnp.dtype(cfg["dtype"])
+    B, T = cfg["B"], cfg["T"]
+    paths, settings = _batch(jax, B, dtype)
+    if cfg.get("layout"):
+        fn, _ = _local_kernel(jax, B, T, dtype, cfg.get("unroll", 1), cfg["layout"], False)
+    else:
+        fn = jax.jit(lambda p, s: jaxik.batch_metrics(p, s, T, DT, unroll=1))
+    compiled = fn.lower(paths, settings).compile()
+    jax.block_until_ready(compiled(paths, settings))
+    hlo = compiled.as_text()
+    tmp = tempfile.mkdtemp()
+    try:
+        with jax.profiler.trace(tmp):
+            jax.block_until_ready(compiled(paths, settings))
+        pb = glob.glob(f"{tmp}/**/*.xplane.pb", recursive=True)[0]
+        data = jax.profiler.ProfileData.from_file(pb)
+    finally:
+        pass
+    total = collections.Counter()
+    for plane in data.planes:
+        for line in plane.lines:
+            if not line.name.startswith("tf_XLA"):
+                continue
+            for ev in line.events:
+                if "ThunkExecutor" in ev.name or ev.name.startswith("while"):
+                    continue
+                total[ev.name] += ev.duration_ns
+    shutil.rmtree(tmp, ignore_errors=True)
+    calls = dict(re.findall(r"%(\S+) = \S+ fusion\([^\n]*calls=%([^,\s]+)", hlo))
+    comps = {m.group(1): m.group(2) for m in re.finditer(r"\n%(\S+) \([^\n]*\{\n(.*?)\n\}", hlo, re.S)}
+    kernels = []
+    for name, ns in total.most_common(cfg.get("top", 25)):
+        body = comps.get(calls.get(name, ""), "")
+        ops = collections.Counter(re.sub(r".*/", "", o) for o in re.findall(r'op_name="([^"]+)"', body))
+        shape = (re.findall(r"ROOT %\S+ = (\S+)", body) or ["?"])[0]
+        kernels.append(dict(kernel=name, us_per_step=ns / 1e3 / T, shape=shape, ops=dict(ops.most_common(6))))
+    return dict(kernel_us_per_step=sum(total.values()) / 1e3 / T, kernels=kernels)
+
+
+WORKERS = {"engine": _run_step_kernel, "local": _run_step_kernel, "run_batch": _run_run_batch,
+           "numpy": _run_numpy, "ik": _run_ik, "prims": _run_prims, "profile": _run_profile}
+
+
+def worker_main(cfg):
+    out = WORKERS[cfg["kind"]](cfg)
+    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print("RESULT " + json.dumps(out), flush=True)
+
+
+# ====================================================================== driver side
+def run_config(cfg, timeout):
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run([sys.executable, __file__, "--worker", json.dumps(cfg)], capture_output=True,
+                              text=True, timeout=timeout, env=env)
+    except subprocess.TimeoutExpired:
+        return dict(cfg, error=f"timeout after {timeout} s")
+    res = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
+    if proc.returncode != 0 or not res:
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
+        return dict(cfg, error=" | ".join(tail) or f"exit {proc.returncode}")
+    out = dict(cfg, **json.loads(res[-1][7:]))
+    out["process_s"] = time.perf_counter() - t0
+    if out.get("steps_per_s") and out.get("cpu_s"):
+        # Work per step independent of how much of the (shared) machine the run got.
+        out["cpu_us_per_step"] = out["cpu_s"] / (out["B"] * out["T"]) * 1e6
+    return out
+
+
+def plan(args):
+    B, T, Tn, Tl = args.batch, args.steps, args.numpy_steps, args.layout_steps
+    f32 = dict(dtype="float32", B=B, T=T)
+    main = [
+        dict(name="engine f32", kind="engine", **f32),
+        dict(name="engine f64", kind="engine", dtype="float64", B=B, T=T),
+        dict(name="engine f32 + probes_unrolled (experiment)", kind="engine", patches=["probes_unrolled"], **f32),
+        dict(name="engine f32 unroll 1", kind="engine", unroll=1, **f32),
+        dict(name="run_batch f32, 2 host devices", kind="run_batch", devices=2, **f32),
+        dict(name="numpy reference f64", kind="numpy", dtype="float64", B=B, T=Tn),
+        dict(name=f"memory: engine f32 B={args.mem_batch} T={T}", kind="engine", dtype="float32", B=args.mem_batch, T=T, reps=1),
+        dict(name=f"memory: engine f32 B={args.mem_batch} T={10 * T}", kind="engine", dtype="float32", B=args.mem_batch, T=10 * T, reps=1),
+        dict(name="IK f32 (fast math)", kind="ik", dtype="float32", N=args.ik_poses),
+        dict(name="IK f32 (XLA atan2)", kind="ik", dtype="float32", N=args.ik_poses, patches=["exact_math"]),
+        dict(name="IK f64", kind="ik", dtype="float64", N=args.ik_poses),
+        dict(name="IK numpy f64", kind="ik", dtype="float64", N=args.ik_poses, numpy=True),
+        dict(name="primitives (10^7 elements)", kind="prims", dtype="float32", N=args.prim_elements),
+    ]
+    layouts = []
+    if args.layouts:
+        lp = [x for x in args.layout_patches.split(",") if x]
+        lt = dict(dtype="float32", B=B, T=Tl, reps=3, patches=lp)
+        tag = "".join(" + " + x for x in lp)
+        for u in (1, 4, 8, 16):
+            layouts.append(dict(name=f"scan(vmap) unroll {u}{tag}", kind="local", layout="scan_vmap", unroll=u, **lt))
+        for u in (1, 8):
+            layouts.append(dict(name=f"vmap(scan) unroll {u}{tag}", kind="local", layout="vmap_scan", unroll=u, **lt))
+        for u in (1, 4, 8):
+            layouts.append(dict(name=f"scan(vmap) unroll {u}, shard_map 2 devices{tag}", kind="local",
+                                layout="scan_vmap", unroll=u, shard=True, devices=2, **lt))
+        layouts.append(dict(name=f"engine f32 (same T){tag}", kind="engine", **lt))
+        if not lp:
+            for p in (["fast_trig"], ["probes_unrolled"], ["probes_unrolled", "fast_trig"]):
+                layouts.append(dict(name="engine f32 + " + " + ".join(p), kind="engine", **dict(lt, patches=p)))
+    prof = []
+    if args.profile:
+        for p in args.profile_patches.split(";"):
+            p = [x for x in p.split(",") if x]
+            prof.append(dict(name="profile engine f32" + "".join(" + " + x for x in p), kind="profile",
+                             dtype="float32", B=B, T=args.profile_steps, patches=p))
+    return ([] if args.no_main else main) + layouts + prof
+
+
+def fmt_row(r):
+    if "error" in r:
+        return f"{r['name']:<48} ERROR: {r['error'][:120]}"
+    rate = r.get("steps_per_s")
+    rate_s = f"{rate / 1e6:8.3f} M/s" if rate else (f"{r['ik_per_s'] / 1e6:8.2f} M IK/s" if "ik_per_s" in r else "")
+    size = f"B={r.get('B', '')} T={r.get('T', '')}" if "B" in r else (f"N={r['N']}" if "N" in r else "")
+    cpu = f"{r['cpu_us_per_step']:6.3f} cpu-us/step" if "cpu_us_per_step" in r else " " * 17
+    return (f"{r['name']:<48} {size:<15} {rate_s:>14} {cpu}  compile {r.get('compile_s', 0):6.1f} s  "
+            f"run {r.get('run_s', 0):7.2f} s (cpu {r.get('cpu_s', 0):7.2f})  RSS {r.get('peak_rss_mb', 0):6.0f} MB")
+
+
+def summarize(results, args):
+    by = {r["name"]: r for r in results}
+    eng, npy = by.get("engine f32", {}), by.get("numpy reference f64", {})
+    lines = []
+    if "steps_per_s" in eng:
+        lines.append(f"engine f32: {eng['steps_per_s'] / 1e6:.2f} M trajectory-steps/s wall (target >= 10); "
+                     f"{eng['cpu_us_per_step']:.3f} CPU-us/step, i.e. {2 / eng['cpu_us_per_step']:.2f} M/s "
+                     f"if both cores were its own")
+        if "steps_per_s" in npy:
+            lines.append(f"engine f32 / numpy: {eng['steps_per_s'] / npy['steps_per_s']:.1f}x wall (target >= 5x), "
+                         f"{npy['cpu_us_per_step'] / eng['cpu_us_per_step']:.1f}x in CPU time; "
+                         f"numpy {npy['steps_per_s'] / 1e6:.3f} M/s, {npy['cpu_us_per_step']:.2f} CPU-us/step")
+        lines.append(f"compile (engine f32): {eng['compile_s']:.1f} s (target < 10 s); "
+                     f"peak RSS {eng['peak_rss_mb']:.0f} MB (target < 1024 MB)")
+    m1 = by.get(f"memory: engine f32 B={args.mem_batch} T={args.steps}", {})
+    m10 = by.get(f"memory: engine f32 B={args.mem_batch} T={10 * args.steps}", {})
+    if "peak_rss_mb" in m1 and "peak_rss_mb" in m10:
+        lines.append(f"peak RSS at T and 10 T: {m1['peak_rss_mb']:.0f} MB -> {m10['peak_rss_mb']:.0f} MB "
+                     f"({m10['peak_rss_mb'] / m1['peak_rss_mb']:.2f}x)")
+    lay = [r for r in results if r.get("kind") == "local" and "steps_per_s" in r]
+    if lay:
+        best = max(lay, key=lambda r: r["steps_per_s"])
+        lines.append(f"fastest local layout: {best['name']} at {best['steps_per_s'] / 1e6:.2f} M/s")
+    return lines
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--batch", type=int, default=4096, help="trajectories B (default 4096)")
+    ap.add_argument("--steps", type=int, default=3000, help="time steps T (default 3000)")
+    ap.add_argument("--numpy-steps", type=int, default=100, help="steps for the NumPy reference (default 100)")
+    ap.add_argument("--layout-steps", type=int, default=300, help="steps for the layout runs (default 300)")
+    ap.add_argument("--mem-batch", type=int, default=512, help="B of the T vs 10 T memory runs (default 512)")
+    ap.add_argument("--ik-poses", type=int, default=1 << 20, help="poses for the IK-alone runs")
+    ap.add_argument("--prim-elements", type=int, default=10**7, help="elements for the primitive timings")
+    ap.add_argument("--profile-steps", type=int, default=50, help="steps of the profiled run")
+    ap.add_argument("--profile-patches", default=";probes_unrolled",
+                    help="';'-separated patch sets (each ','-separated) to profile, e.g. ';probes_unrolled,fast_trig'")
+    ap.add_argument("--layout-patches", default="",
+                    help="','-separated experimental patches applied to every layout run (e.g. probes_unrolled)")
+    ap.add_argument("--layouts", action="store_true", help="also time layouts, unrolls, sharding, math variants")
+    ap.add_argument("--profile", action="store_true", help="also profile which fused kernels dominate")
+    ap.add_argument("--no-main", action="store_true", help="skip the main table (with --layouts / --profile)")
+    ap.add_argument("--only", help="run only configurations whose name contains this text")
+    ap.add_argument("--quick", action="store_true", help="smoke run: B=256, T=100, small IK and primitive sizes")
+    ap.add_argument("--timeout", type=int, default=3600, help="seconds per configuration")
+    ap.add_argument("--out", default=str(HERE / "results" / "bench_step.json"))
+    args = ap.parse_args(argv)
+    if args.worker:
+        worker_main(json.loads(args.worker))
+        return
+    if args.quick:
+        args.batch, args.steps, args.numpy_steps, args.layout_steps = 256, 100, 20, 50
+        args.mem_batch, args.ik_poses, args.prim_elements, args.profile_steps = 64, 1 << 14, 10**5, 10
+    configs = plan(args)
+    if args.only:
+        configs = [c for c in configs if args.only in c["name"]]
+    meta = dict(load_avg_start=os.getloadavg(), cpus=os.cpu_count(), argv=sys.argv[1:],
+                started=time.strftime("%Y-%m-%d %H:%M:%S"))
+    results = []
+    for cfg in configs:
+        res = run_config(cfg, args.timeout)
+        res["load_avg"] = os.getloadavg()[0]
+        results.append(res)
+        print(fmt_row(res), flush=True)
+        if res.get("kind") == "prims" and "gelem_per_s" in res:
+            for fn, v in res["gelem_per_s"].items():
+                print(f"    {fn:<7} fast {v['fast_f32']:6.3f}  jnp {v['jnp_f32']:6.3f}  numpy {v['numpy_f32']:6.3f}  G elem/s")
+        if res.get("kind") == "profile" and "kernels" in res:
+            print(f"    sum of kernels {res['kernel_us_per_step']:.0f} us/step; top:")
+            for k in res["kernels"]:
+                print(f"    {k['us_per_step']:8.1f} us  {k['kernel']:<34} {k['shape']:<22} {k['ops']}")
+    summary = summarize(results, args)
+    print("\n".join(["", *summary]))
+    meta["load_avg_end"] = os.getloadavg()
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(dict(meta=meta, results=results, summary=summary), indent=1))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
