@@ -290,14 +290,14 @@ def run_batch(
         column (names in :mod:`jaxik._table`).
     """
     parts = []
-    total = None
     done = 0
     for _, df in iter_batch(family, n_paths, settings, seed=seed, steps=steps, dt=dt, dtype=dtype,
                             chunk_size=chunk_size, devices=devices, unroll=unroll):
+        if not parts:  # inputs are valid once the first chunk is back
+            total = n_paths * n_settings(stack_settings(Settings() if settings is None else settings))
         parts.append(df)
         done += len(df)
         if progress is not None:
-            total = total or n_paths * n_settings(stack_settings(Settings() if settings is None else settings))
             progress(done, total)
     return pd.concat(parts, ignore_index=True)
 
