@@ -127,7 +127,6 @@ def main(argv=None) -> int:
 
 
 def run(args, sweep, out: Path, group) -> int:
-    import jax
 
     from jaxik import _runner as R
 

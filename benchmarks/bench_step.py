@@ -287,7 +287,6 @@ def _run_ik(cfg):
     for p in cfg.get("patches", []):
         PATCHES[p]()
     import jax.numpy as jnp
-    import numpy as np
 
     import jaxik
 

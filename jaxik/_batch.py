@@ -59,8 +59,7 @@ def use_host_devices(n: int | None = None) -> int:
 def stack_settings(settings: Settings | Sequence[Settings]) -> Settings:
     """A batched :class:`Settings` (leading axis = setting index) from one or many."""
     if isinstance(settings, Settings):
-        leaves = jax.tree.leaves(settings)
-        if leaves and np.ndim(settings.gen.J_th) == 1:
+        if np.ndim(settings.gen.J_th) == 1:
             return settings
         settings = [settings]
     settings = list(settings)

@@ -9,7 +9,6 @@ missing chunks and refuses a folder written by a different sweep.
 from __future__ import annotations
 
 import json
-import os
 import platform
 import subprocess
 import sys
@@ -20,7 +19,7 @@ from pathlib import Path as FsPath
 import numpy as np
 import pandas as pd
 
-from ._sweep import Sweep, SweepError, parse_sweep
+from ._sweep import Sweep
 
 PARTS = "parts"
 
@@ -49,11 +48,6 @@ def sweep_plan(sweep: Sweep):
 def tasks(sweep: Sweep) -> list[Task]:
     plan = sweep_plan(sweep)
     return [Task(f, c) for f in range(len(sweep.families)) for c in range(plan.n_chunks)]
-
-
-def my_tasks(sweep: Sweep, process_id: int = 0, num_processes: int = 1) -> list[Task]:
-    """The deterministic share of a process: every ``num_processes``-th task."""
-    return tasks(sweep)[process_id::num_processes]
 
 
 def prepare_folder(out: FsPath, sweep: Sweep, *, force: bool, resume: bool) -> None:
@@ -123,22 +117,15 @@ def environment() -> dict:
     }
 
 
-def _setting_frame(sweep: Sweep) -> pd.DataFrame:
-    return pd.DataFrame({"setting": np.arange(len(sweep.settings)),
-                         "label": [s.get("label", "") for s in sweep.settings]})
-
-
 def compute(out: FsPath, sweep: Sweep, todo: list[Task], progress=None) -> dict:
     """Compute the tasks not yet on disk, writing one part file per chunk as it finishes."""
-    import jax.numpy as jnp  # noqa: F401  (backend initialised by the caller)
-
     from ._batch import assemble, run_chunk, stack_settings
     from ._table import settings_columns
 
     table = stack_settings(sweep.build_settings())
     plan = sweep_plan(sweep)
     sframe = pd.DataFrame(settings_columns(table))
-    labels = _setting_frame(sweep)["label"].to_numpy()
+    labels = np.array([s.get("label", "") for s in sweep.settings], dtype=object)
     parts = out / PARTS
     pending = [t for t in todo if not (parts / t.part_name(sweep)).is_file()]
     rows_done = 0

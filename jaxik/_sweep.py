@@ -119,10 +119,6 @@ class Sweep:
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def _where(file: str, key: str) -> str:
-    return f"{file}: {key}"
-
-
 def _suggest(key: str, known) -> str:
     close = difflib.get_close_matches(key, list(known), n=1, cutoff=0.6)
     return f" (did you mean {close[0]!r}?)" if close else ""
@@ -305,7 +301,7 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
     for k in base_table:
         if k not in SETTING_KEYS:
             _unknown(file, "settings.", k, SETTING_KEYS)
-    base, _ = _axes(file, "settings.", {k: v for k, v in base_table.items()}, rng)
+    base, _ = _axes(file, "settings.", base_table, rng)
     top = {k: doc[k] for k in doc if k in SETTING_KEYS or k in ("grid", "random")}
     groups = doc.get("group")
     if groups is None:

@@ -194,51 +194,46 @@ def test_fk_matches_numpy_chain():
 
 
 # ---------------------------------------------------------------- FK(IK(FK(q)))
+
+def _check_roundtrip(q, q7, dtype, tol):
+    """Every in-domain configuration is reachable and FK(IK(FK(q))) is within ``tol``
+    (away from the column axis, where q1 is set by rounding)."""
+    x64 = dtype == np.float64
+    with jax.enable_x64(x64):
+        err, _, ok = roundtrip(q, q7, dtype)
+    clearance = AXIS64 if x64 else AXIS32
+    # float64 reaches every in-domain pose; float32 those clear of the column axis.
+    assert ok[in_domain(q) if x64 else in_domain(q, axis_clearance=AXIS32)].all()
+    m = in_domain(q, axis_clearance=clearance)
+    assert err[m].max(initial=0) < tol, err[m].max()
+
+
 @HYP
 @given(configs(band=1e-3))
 def test_roundtrip_float64_domain(cq):
     """1e-9 in float64 with the wrist angles at least 1e-3 from 0 and ±π."""
-    q, q7 = cq
-    with jax.enable_x64(True):
-        err, _, ok = roundtrip(q, q7, np.float64)
-    assert ok[in_domain(q)].all()
-    m = in_domain(q, axis_clearance=AXIS64)
-    assert err[m].max(initial=0) < 1e-9, err[m].max()
+    _check_roundtrip(*cq, np.float64, 1e-9)
 
 
 @HYP
 @given(configs(band=0.0))
 def test_roundtrip_float64_whole_domain_1e6(cq):
     """Every configuration of the domain, wrist angles included, within 1e-6 in float64."""
-    q, q7 = cq
-    with jax.enable_x64(True):
-        err, _, ok = roundtrip(q, q7, np.float64)
-    assert ok[in_domain(q)].all()
-    m = in_domain(q, axis_clearance=AXIS64)
-    assert err[m].max(initial=0) < 1e-6, err[m].max()
+    _check_roundtrip(*cq, np.float64, 1e-6)
 
 
 @HYP
 @given(st.one_of(configs(q3=(-1e-3, 0.0), band=0.0), configs(q5=(0.0, 1e-3), band=0.0)))
 def test_roundtrip_float64_near_full_stretch_and_q5_zero(cq):
     """Within 1e-3 rad of q3 = 0 or of q5 = 0: 1e-6 (arcsin/arccos near ±1)."""
-    q, q7 = cq
-    with jax.enable_x64(True):
-        err, _, ok = roundtrip(q, q7, np.float64)
-    assert ok[in_domain(q)].all()
-    m = in_domain(q, axis_clearance=AXIS64)
-    assert err[m].max(initial=0) < 1e-6, err[m].max()
+    _check_roundtrip(*cq, np.float64, 1e-6)
 
 
 @HYP
 @given(configs(band=0.0))
 def test_roundtrip_float32_whole_domain(cq):
     """float32 within 1e-4 over the whole domain, wrist angles at 0 and ±π included."""
-    q, q7 = cq
-    err, _, ok = roundtrip(q, q7, np.float32)
-    assert ok[in_domain(q, axis_clearance=AXIS32)].all()
-    m = in_domain(q, axis_clearance=AXIS32)
-    assert err[m].max(initial=0) < 1e-4, err[m].max()
+    _check_roundtrip(*cq, np.float32, 1e-4)
 
 
 def _edge_batch(j, val, n=4000, seed=1):
