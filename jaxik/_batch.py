@@ -26,12 +26,12 @@ import numpy as np
 import pandas as pd
 from jax.sharding import NamedSharding, PartitionSpec as P
 
-from . import _step
+from . import _methods, _step
 from ._families import FAMILIES, Paper, SeedLike, Spline, family_from_name, path_keys
 from ._metrics import Metrics
 from ._params import Settings, cast_floats
 from ._paths import Path, arc_length_at, evaluate, sample
-from ._table import metrics_columns, settings_columns
+from ._table import metrics_columns, settings_columns, settings_frame
 from ._trajectory import Trajectory
 
 DEFAULT_CHUNK = 4096
@@ -57,7 +57,7 @@ def use_host_devices(n: int | None = None) -> int:
 
 # ---------------------------------------------------------------- settings
 def stack_settings(settings: Settings | Sequence[Settings]) -> Settings:
-    """A batched :class:`Settings` (leading axis = setting index) from one or many."""
+    """A batched :class:`Settings` (leading axis = setting index) from one or many of one method."""
     if isinstance(settings, Settings):
         if np.ndim(settings.gen.J_th) == 1:
             return settings
@@ -68,21 +68,66 @@ def stack_settings(settings: Settings | Sequence[Settings]) -> Settings:
     for i, s in enumerate(settings):
         if not isinstance(s, Settings):
             raise ValueError(f"settings[{i}] must be a jaxik.Settings, got {type(s).__name__}")
+    methods = {s.method for s in settings}
+    if len(methods) > 1:
+        raise ValueError(f"stack_settings stacks settings of one method, got {sorted(methods)} "
+                         "(group_settings splits them)")
     return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *settings)
+
+
+@dataclass(frozen=True)
+class MethodGroup:
+    """The settings of one method: their indices in the whole list and their stacked table."""
+
+    method: str
+    index: np.ndarray
+    table: Settings
+
+
+def group_settings(settings: Settings | Sequence[Settings]) -> list[MethodGroup]:
+    """Split settings by method (static per group: one compiled kernel each)."""
+    if isinstance(settings, Settings):
+        st = stack_settings(settings)
+        return [MethodGroup(st.method, np.arange(n_settings(st)), st)]
+    settings = list(settings)
+    stack_settings(settings[:1])  # the checks of one setting
+    for i, s in enumerate(settings):
+        if not isinstance(s, Settings):
+            raise ValueError(f"settings[{i}] must be a jaxik.Settings, got {type(s).__name__}")
+    order = list(dict.fromkeys(s.method for s in settings))
+    out = []
+    for m in order:
+        idx = np.array([i for i, s in enumerate(settings) if s.method == m])
+        out.append(MethodGroup(m, idx, stack_settings([settings[i] for i in idx])))
+    return out
 
 
 def n_settings(settings: Settings) -> int:
     return int(np.shape(settings.gen.J_th)[0])
 
 
+def _total_settings(groups: list[MethodGroup]) -> int:
+    return sum(len(g.index) for g in groups)
+
+
+def _settings_frame(settings) -> pd.DataFrame:
+    if isinstance(settings, Settings):
+        return pd.DataFrame(settings_columns(stack_settings(settings)))
+    return settings_frame(list(settings))
+
+
 # ---------------------------------------------------------------- kernel
-def _pair_metrics(paths: Path, settings: Settings, steps: int, dt, unroll: int) -> Metrics:
-    """Metrics of row i = path i under setting i (batched pytrees, leading axis B)."""
+def _pair_run(paths: Path, settings: Settings, steps: int, dt, unroll: int) -> tuple[Metrics, dict]:
+    """Metrics (and the method's extra metrics) of row i = path i under setting i
+    (batched pytrees, leading axis B); one method for every row."""
+    method = _methods.get(settings.method)
     dtype = paths.orientation.a0.dtype
     settings = cast_floats(settings, dtype)
+    if not method.is_step:
+        return method.solve(paths, settings, steps, dt)
     dt = jnp.asarray(dt, dtype)
     batch = paths.orientation.angle.shape[0]
-    carry0 = jax.vmap(lambda _: _step.init(dtype))(jnp.arange(batch))
+    carry0 = jax.vmap(lambda _: _step.init(dtype, method=method.name))(jnp.arange(batch))
 
     def one(carry, path, st, k, t):
         s = arc_length_at(path, t, st.tool_speed)
@@ -96,7 +141,12 @@ def _pair_metrics(paths: Path, settings: Settings, steps: int, dt, unroll: int) 
     carry, _ = jax.lax.scan(body, carry0, jnp.arange(steps, dtype=jnp.int32), unroll=unroll)
     t_end = jnp.asarray(steps - 1, dtype) * dt
     s_end = jax.vmap(lambda p, v: arc_length_at(p, t_end, v))(paths, settings.tool_speed)
-    return jax.vmap(lambda c, se: _step.finish(c, se, t_end, dt))(carry, s_end)
+    m = jax.vmap(lambda c, se: _step.finish(c, se, t_end, dt))(carry, s_end)
+    return m, jax.vmap(lambda c: _step.extras(c, method.name))(carry)
+
+
+def _pair_metrics(paths: Path, settings: Settings, steps: int, dt, unroll: int) -> Metrics:
+    return _pair_run(paths, settings, steps, dt, unroll)[0]
 
 
 def batch_metrics(paths: Path, settings: Settings, steps: int, dt, unroll: int = DEFAULT_UNROLL) -> Metrics:
@@ -108,8 +158,8 @@ _pair_metrics_jit = jax.jit(_pair_metrics, static_argnums=(2, 3, 4))
 
 
 @functools.lru_cache(maxsize=64)
-def _chunk_runner(family, steps: int, dt: float, dtype_name: str, unroll: int, devices: tuple):
-    """A jitted function of (trajectory ids, setting indices, settings table, seed)."""
+def _chunk_runner(family, method: str, steps: int, dt: float, dtype_name: str, unroll: int, devices: tuple):
+    """A jitted function of (trajectory ids, setting indices, settings table, seed) for one method."""
     dtype = jnp.dtype(dtype_name)
     mesh = jax.sharding.Mesh(np.asarray(devices), ("rows",))
 
@@ -117,7 +167,7 @@ def _chunk_runner(family, steps: int, dt: float, dtype_name: str, unroll: int, d
         keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(ids.astype(jnp.uint32))
         paths = jax.vmap(lambda k: family.sample(k, dtype))(keys)
         settings = jax.tree.map(lambda x: x[sidx], table)
-        return _pair_metrics(paths, settings, steps, dt, unroll)
+        return _pair_run(paths, settings, steps, dt, unroll)
 
     sharded = jax.shard_map(
         local, mesh=mesh, in_specs=(P("rows"), P("rows"), P(), P()), out_specs=P("rows"), check_vma=False
@@ -186,26 +236,47 @@ def validate(n_paths, steps, dt, chunk_size):
 
 
 def run_chunk(
-    family, plan: BatchPlan, chunk: int, table: Settings, *, seed: int, steps: int, dt: float,
-    dtype_name: str, unroll: int = DEFAULT_UNROLL, devices: Sequence | None = None,
+    family, plan: BatchPlan, chunk: int, groups: list[MethodGroup] | Settings, *, seed: int, steps: int,
+    dt: float, dtype_name: str, unroll: int = DEFAULT_UNROLL, devices: Sequence | None = None,
 ) -> dict[str, np.ndarray]:
-    """Compute one chunk of a plan; returns its columns (ids, setting index, metrics)."""
+    """Compute one chunk of a plan; returns its columns (ids, setting index, metrics).
+
+    The chunk's rows of each method go through that method's kernel only.
+    """
+    if isinstance(groups, Settings):
+        groups = group_settings(groups)
     devices = tuple(jax.local_devices() if devices is None else devices)
-    runner, rows_sharding, n_dev = _chunk_runner(family, steps, float(dt), dtype_name, unroll, devices)
     rows = plan.rows(chunk)
-    # Pad every chunk to the same multiple of the devices: one compiled shape, and rows
-    # that compute identically whatever chunk or device they fall on.
-    size = math.ceil(plan.chunk_size / n_dev) * n_dev
-    pad = np.concatenate([rows, np.full(size - rows.size, rows[-1])])
-    ids = jax.device_put((pad % plan.n_paths).astype(np.int32), rows_sharding)
-    sidx = jax.device_put((pad // plan.n_paths).astype(np.int32), rows_sharding)
-    with jax.enable_x64(dtype_name == "float64"):
-        table = cast_floats(table, jnp.dtype(dtype_name))
-        m = runner(ids, sidx, table, jnp.asarray(seed, jnp.uint32))
-        m = jax.tree.map(lambda x: np.asarray(x)[: rows.size], m)
-    cols = {"row": rows, "trajectory": rows % plan.n_paths, "setting": rows // plan.n_paths}
-    cols.update(metrics_columns(m))
-    return cols
+    setting = rows // plan.n_paths
+    extra_names = list(dict.fromkeys(n for g in groups for n in _methods.get(g.method).metrics))
+    out: dict[str, np.ndarray] = {}
+    for g in groups:
+        local = np.full(_total_settings(groups), -1)
+        local[g.index] = np.arange(len(g.index))
+        mine = np.flatnonzero(local[setting] >= 0)
+        if mine.size == 0:
+            continue
+        runner, rows_sharding, n_dev = _chunk_runner(family, g.method, steps, float(dt), dtype_name, unroll, devices)
+        # Pad every chunk to the same multiple of the devices: one compiled shape per
+        # method, and rows that compute identically whatever chunk or device they fall on.
+        size = math.ceil(plan.chunk_size / n_dev) * n_dev
+        r = rows[mine]
+        pad = np.concatenate([r, np.full(size - r.size, r[-1])])
+        ids = jax.device_put((pad % plan.n_paths).astype(np.int32), rows_sharding)
+        sidx = jax.device_put(local[pad // plan.n_paths].astype(np.int32), rows_sharding)
+        with jax.enable_x64(dtype_name == "float64"):
+            table = cast_floats(g.table, jnp.dtype(dtype_name))
+            m, extra = runner(ids, sidx, table, jnp.asarray(seed, jnp.uint32))
+            m = jax.tree.map(lambda x: np.asarray(x)[: r.size], m)
+            extra = {k: np.asarray(v)[: r.size] for k, v in extra.items()}
+        cols = metrics_columns(m)
+        for name in extra_names:
+            cols[name] = extra.get(name, np.full(r.size, np.nan, jnp.dtype(dtype_name)))
+        for k, v in cols.items():
+            if k not in out:
+                out[k] = np.full(rows.size, np.nan, v.dtype) if v.dtype.kind == "f" else np.empty(rows.size, v.dtype)
+            out[k][mine] = v
+    return {"row": rows, "trajectory": rows % plan.n_paths, "setting": setting, **out}
 
 
 def iter_batch(
@@ -231,13 +302,14 @@ def iter_batch(
     validate(n_paths, steps, dt, chunk_size)
     if devices is None:
         use_host_devices()
-    table = stack_settings(Settings() if settings is None else settings)
+    settings = Settings() if settings is None else settings
+    groups = group_settings(settings)
     dtype_name = _resolve_dtype(dtype)
-    plan = make_plan(int(n_paths), n_settings(table), int(chunk_size))
-    scols = pd.DataFrame(settings_columns(table))
+    plan = make_plan(int(n_paths), _total_settings(groups), int(chunk_size))
+    scols = _settings_frame(settings)
     todo = range(plan.n_chunks) if chunks is None else chunks
     for c in todo:
-        cols = run_chunk(fam, plan, c, table, seed=seed, steps=steps, dt=dt, dtype_name=dtype_name,
+        cols = run_chunk(fam, plan, c, groups, seed=seed, steps=steps, dt=dt, dtype_name=dtype_name,
                          unroll=unroll, devices=devices)
         yield c, assemble(cols, scols, fam.name, seed)
 
@@ -293,7 +365,7 @@ def run_batch(
     for _, df in iter_batch(family, n_paths, settings, seed=seed, steps=steps, dt=dt, dtype=dtype,
                             chunk_size=chunk_size, devices=devices, unroll=unroll):
         if not parts:  # inputs are valid once the first chunk is back
-            total = n_paths * n_settings(stack_settings(Settings() if settings is None else settings))
+            total = n_paths * _total_settings(group_settings(Settings() if settings is None else settings))
         parts.append(df)
         done += len(df)
         if progress is not None:

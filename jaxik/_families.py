@@ -17,21 +17,18 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._paths import Excursion, Path, constant_orientation, planar_path, spline_path
+from ._schema import above, check_value, closed, param, specs
 
 Range = tuple[float, float]
 
 
-def _check_range(family: str, name: str, value, lo=None, positive=False):
-    try:
-        a, b = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{family}.{name} must be a (low, high) pair of numbers, got {value!r}") from None
-    if not (np.isfinite(a) and np.isfinite(b)) or a > b:
-        raise ValueError(f"{family}.{name} must be a finite (low, high) pair with low <= high, got {value!r}")
-    if lo is not None and a < lo:
-        raise ValueError(f"{family}.{name} must be >= {lo}, got {value!r}")
-    if positive and a <= 0:
-        raise ValueError(f"{family}.{name} must be > 0, got {value!r}")
+def _check(obj, label: str) -> None:
+    """Strict checks of a family's declared fields: ``segments = 2.7`` or ``true`` and
+    ``length = ["2", "3"]`` are refused with the key and the value, never coerced."""
+    for spec in specs(type(obj)):
+        if spec.kind != "interval" and spec.kind != "int" and spec.kind != "float":
+            continue
+        check_value(f"{label}.{spec.key}", spec, getattr(obj, spec.key))
 
 
 def _scale(u, rng: Range):
@@ -52,17 +49,14 @@ class Orientation:
     ``angle`` (rad) and back, over a span drawn from ``span`` (fraction of the path)
     starting at a fraction drawn from ``start`` (the seed's points 9 to 10)."""
 
-    probability: float = 0.0
-    angle: Range = (0.2, 0.8)
-    start: Range = (0.2, 0.6)
-    span: Range = (0.1, 0.3)
+    probability: float = param(0.0, range=closed(0.0, 1.0), doc="probability of an orientation excursion")
+    angle: Range = param((0.2, 0.8), kind="interval", unit="rad", doc="turn angle of the excursion")
+    start: Range = param((0.2, 0.6), kind="interval", range=closed(0.0),
+                         doc="start of the excursion, fraction of the path")
+    span: Range = param((0.1, 0.3), kind="interval", range=above(0.0), doc="span of the excursion, fraction of the path")
 
     def __post_init__(self):
-        if not (0.0 <= float(self.probability) <= 1.0):
-            raise ValueError(f"orientation.probability must lie in [0, 1], got {self.probability!r}")
-        _check_range("orientation", "angle", self.angle)
-        _check_range("orientation", "start", self.start, lo=0.0)
-        _check_range("orientation", "span", self.span, positive=True)
+        _check(self, "orientation")
 
     n_draws = 6
 
@@ -93,24 +87,18 @@ class SeedLike:
     1.5 m), which extending the reach is one purpose of the method.
     """
 
-    segments: int = 7
-    length: Range = (2.0, 4.0)
-    y0: Range = (1.0, 1.3)
-    x0: Range = (-0.6, 0.2)
-    z0: Range = (0.1, 0.6)
-    heading: Range = (-0.4, 0.4)
-    loop: float = 0.15
+    segments: int = param(7, kind="int", range=closed(1), doc="pieces (line, arc, line, ...)")
+    length: Range = param((2.0, 4.0), kind="interval", range=above(0.0), unit="m", doc="total length")
+    y0: Range = param((1.0, 1.3), kind="interval", unit="m", doc="the path's plane y = y0")
+    x0: Range = param((-0.6, 0.2), kind="interval", unit="m", doc="start point x")
+    z0: Range = param((0.1, 0.6), kind="interval", unit="m", doc="start point z")
+    heading: Range = param((-0.4, 0.4), kind="interval", unit="rad", doc="line headings from +x towards +z")
+    loop: float = param(0.15, range=closed(0.0, 1.0), doc="probability that an arc turns a full extra circle")
     orientation: Orientation = field(default_factory=Orientation)
     name = "seed_like"
 
     def __post_init__(self):
-        if int(self.segments) < 1:
-            raise ValueError(f"seed_like.segments must be >= 1, got {self.segments!r}")
-        if not 0.0 <= float(self.loop) <= 1.0:
-            raise ValueError(f"seed_like.loop must lie in [0, 1], got {self.loop!r}")
-        _check_range("seed_like", "length", self.length, positive=True)
-        for f in ("y0", "x0", "z0", "heading"):
-            _check_range("seed_like", f, getattr(self, f))
+        _check(self, "seed_like")
 
     def sample(self, key, dtype) -> Path:
         n = int(self.segments)
@@ -140,19 +128,16 @@ class Spline:
     path starts within the fixed base's reach); the others from ``x``.
     """
 
-    waypoints: int = 4
-    start_x: Range = (-0.5, 0.3)
-    x: Range = (-0.6, 2.6)
-    y: Range = (0.9, 1.3)
-    z: Range = (0.1, 0.8)
+    waypoints: int = param(4, kind="int", range=closed(2), doc="random points the curve passes through")
+    start_x: Range = param((-0.5, 0.3), kind="interval", unit="m", doc="x of the first waypoint")
+    x: Range = param((-0.6, 2.6), kind="interval", unit="m", doc="x of the other waypoints")
+    y: Range = param((0.9, 1.3), kind="interval", unit="m", doc="y of the waypoints")
+    z: Range = param((0.1, 0.8), kind="interval", unit="m", doc="z of the waypoints")
     orientation: Orientation = field(default_factory=Orientation)
     name = "spline"
 
     def __post_init__(self):
-        if int(self.waypoints) < 2:
-            raise ValueError(f"spline.waypoints must be >= 2, got {self.waypoints!r}")
-        for f in ("start_x", "x", "y", "z"):
-            _check_range("spline", f, getattr(self, f))
+        _check(self, "spline")
 
     def sample(self, key, dtype) -> Path:
         k = int(self.waypoints)

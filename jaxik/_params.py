@@ -9,117 +9,89 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Any
 
 import jax
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from ._validate import check_range, check_shape_tail, concrete
+from ._schema import above, check, closed, param
+from ._validate import concrete
 
 HALF_PI = float(np.pi / 2)
-
-
-def _default(value, n: int):
-    return field(default_factory=lambda: np.full(n, value))
 
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class ArmParams:
-    """The PUMA-type arm on the vehicle (MODEL.md, "Parameters used in the seed").
+    """The PUMA-type arm on the vehicle (MODEL.md, "Parameters used in the seed")."""
 
-    Attributes:
-        L1: vertical column from the base ``O'`` to the shoulder, m.
-        L2: upper arm, m.  L3: forearm (shoulder of joint 3 to the wrist point W), m.
-        L4: W to the tool working point, m.
-        q_max: symmetric joint limits ``|q_i| < q_i,max`` for i = 1..6, rad, shape ``(6,)``.
-        q7_max: the vehicle's travel limit ``|q7| < q7,max`` along x, m.
-    """
-
-    L1: Float[Array, "*batch"] | float = 0.4
-    L2: Float[Array, "*batch"] | float = 0.7
-    L3: Float[Array, "*batch"] | float = 0.7
-    L4: Float[Array, "*batch"] | float = 0.1
-    q_max: Float[Array, "*batch 6"] = _default(HALF_PI, 6)
-    q7_max: Float[Array, "*batch"] | float = 3.0
+    L1: Float[Array, "*batch"] | float = param(0.4, range=closed(0.0), unit="m",
+                                               doc="vertical column from the base O' to the shoulder")
+    L2: Float[Array, "*batch"] | float = param(0.7, range=above(0.0), unit="m", doc="upper arm")
+    L3: Float[Array, "*batch"] | float = param(0.7, range=above(0.0), unit="m",
+                                               doc="forearm (shoulder of joint 3 to the wrist point W)")
+    L4: Float[Array, "*batch"] | float = param(0.1, range=closed(0.0), unit="m", doc="W to the tool working point")
+    q_max: Float[Array, "*batch 6"] = param(HALF_PI, range=above(0.0), unit="rad", size=6, item="q{}_max",
+                                            doc="symmetric joint limits |q_i| < q_i,max, i = 1..6")
+    q7_max: Float[Array, "*batch"] | float = param(3.0, range=above(0.0), unit="m",
+                                                   doc="the vehicle's travel limit |q7| < q7,max along x")
 
     def __post_init__(self):
-        check_range("ArmParams.L1", self.L1, lo=0.0)
-        check_range("ArmParams.L2", self.L2, lo=0.0, lo_open=True)
-        check_range("ArmParams.L3", self.L3, lo=0.0, lo_open=True)
-        check_range("ArmParams.L4", self.L4, lo=0.0)
-        check_shape_tail("ArmParams.q_max", self.q_max, (6,))
-        check_range("ArmParams.q_max", self.q_max, lo=0.0, lo_open=True)
-        check_range("ArmParams.q7_max", self.q7_max, lo=0.0, lo_open=True)
+        check(self)
 
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class GeneratorParams:
-    """The relay generator of q7 (MODEL.md, "The q7 generator", the seed's fig. 7).
+    """The q7 generator's parameters (MODEL.md, "The q7 generator", the seed's fig. 7).
 
-    Attributes:
-        J_th: threshold ``J_th`` in [0, 1] above which the vehicle moves.
-        q7_dot: base speed ``q̇7*`` while moving, m/s (>= 0).
-        dq7: probe step ``Δq7`` > 0 for ``J±``, m.
-        enabled: ``False`` is the fixed base (``q7 ≡ q7_0``), the seed's section 2 baseline.
-        indicators: which of the six indicators J1..J6 enter ``J = max``, shape ``(6,)``.
+    ``enabled`` is the low-level switch of :func:`jaxik._generator.update` (a traced
+    boolean, kept for per-sample callers); sweeps, the batch engine and the runs table
+    choose the fixed base statically with ``Settings.method = "fixed"``.
     """
 
-    J_th: Float[Array, "*batch"] | float = 0.9
-    q7_dot: Float[Array, "*batch"] | float = 0.3
-    dq7: Float[Array, "*batch"] | float = 0.01
+    J_th: Float[Array, "*batch"] | float = param(0.9, range=closed(0.0, 1.0),
+                                                 doc="threshold J_th above which the vehicle moves")
+    q7_dot: Float[Array, "*batch"] | float = param(0.3, range=closed(0.0), unit="m/s",
+                                                   doc="base speed q7_dot* while moving")
+    dq7: Float[Array, "*batch"] | float = param(0.01, range=above(0.0), unit="m", doc="probe step dq7 of J+ and J-")
     enabled: Bool[Array, "*batch"] | bool = True
-    indicators: Bool[Array, "*batch 6"] = field(default_factory=lambda: np.ones(6, bool))
+    indicators: Bool[Array, "*batch 6"] = param("all", kind="indicators",
+                                                doc="the indicators J1..J6 that enter J = max (empty: J = -inf)")
 
     def __post_init__(self):
-        check_range("GeneratorParams.J_th", self.J_th, lo=0.0, hi=1.0)
-        check_range("GeneratorParams.q7_dot", self.q7_dot, lo=0.0)
-        check_range("GeneratorParams.dq7", self.dq7, lo=0.0, lo_open=True)
-        check_shape_tail("GeneratorParams.indicators", self.indicators, (6,))
-        ind = concrete(self.indicators)
-        if ind is not None and ind.dtype != bool:
-            raise ValueError(f"GeneratorParams.indicators must be booleans, got dtype {ind.dtype}")
+        check(self)
 
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class DriveParams:
-    """Real drives that follow the program at a limited speed (contour-error model).
+    """Real drives that follow the program at a limited speed (contour-error model)."""
 
-    Attributes:
-        omega_max: joint speed limits, rad/s, shape ``(6,)``.
-        v7_max: the vehicle's speed limit along x, m/s.
-    """
-
-    omega_max: Float[Array, "*batch 6"] = _default(1.5, 6)
-    v7_max: Float[Array, "*batch"] | float = 0.5
+    omega_max: Float[Array, "*batch 6"] = param(1.5, range=above(0.0), unit="rad/s", size=6, item="omega{}_max",
+                                                doc="joint speed limits of the drives")
+    v7_max: Float[Array, "*batch"] | float = param(0.5, range=above(0.0), unit="m/s",
+                                                   doc="the vehicle's speed limit along x")
 
     def __post_init__(self):
-        check_shape_tail("DriveParams.omega_max", self.omega_max, (6,))
-        check_range("DriveParams.omega_max", self.omega_max, lo=0.0, lo_open=True)
-        check_range("DriveParams.v7_max", self.v7_max, lo=0.0, lo_open=True)
+        check(self)
 
 
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class MetricParams:
-    """Thresholds that define the events counted by the metrics.
+    """Thresholds that define the events counted by the metrics."""
 
-    Attributes:
-        jump_speed: a step with ``|Δq_i|/dt`` above it is a jump (the seed's
-            "unpredictable reversal"); 10 rad/s is beyond any drive, so only
-            discontinuities of the program count.
-        reversal_band: a dead band on ``|Δq_i|/dt``, rad/s; steps slower than it do not
-            change the remembered direction of motion (so rounding noise is no reversal).
-    """
-
-    jump_speed: Float[Array, "*batch"] | float = 10.0
-    reversal_band: Float[Array, "*batch"] | float = 0.01
+    jump_speed: Float[Array, "*batch"] | float = param(
+        10.0, range=above(0.0), unit="rad/s",
+        doc="a step with |dq_i|/dt above it is a jump (beyond any drive: only discontinuities count)")
+    reversal_band: Float[Array, "*batch"] | float = param(
+        0.01, range=closed(0.0), unit="rad/s",
+        doc="dead band on |dq_i|/dt: slower steps keep the remembered direction")
 
     def __post_init__(self):
-        check_range("MetricParams.jump_speed", self.jump_speed, lo=0.0, lo_open=True)
-        check_range("MetricParams.reversal_band", self.reversal_band, lo=0.0)
+        check(self)
 
 
 @jax.tree_util.register_dataclass
@@ -127,18 +99,29 @@ class MetricParams:
 class Settings:
     """One full setting of a run: everything that may vary per row of a sweep.
 
-    ``tool_speed`` (m/s along the path) is used by the batch engine, which evaluates
-    the path itself; a sampled :class:`Trajectory` already carries its timing.
+    ``method`` (static: one compiled kernel per method, :mod:`jaxik.methods`) names the
+    resolver of q7; ``params`` holds that method's own parameter dataclass (``None``
+    for ``fixed`` and ``relay``, which read ``gen``). ``method=None`` resolves to
+    ``"fixed"`` when ``gen.enabled`` is concretely all False, else ``"relay"`` (the
+    pre-registry spelling of the fixed base). ``tool_speed`` (m/s along the path) is
+    used by the batch engine, which evaluates the path itself; a sampled
+    :class:`Trajectory` already carries its timing.
     """
 
     arm: ArmParams = field(default_factory=ArmParams)
     gen: GeneratorParams = field(default_factory=GeneratorParams)
     drive: DriveParams = field(default_factory=DriveParams)
     metric: MetricParams = field(default_factory=MetricParams)
-    tool_speed: Float[Array, "*batch"] | float = 0.3
+    tool_speed: Float[Array, "*batch"] | float = param(0.3, range=above(0.0), unit="m/s",
+                                                       doc="tool speed along the path")
+    method: str | None = param(None, kind="method", static=True, doc="the resolver of q7 (fixed, relay, ...)")
+    params: Any = None
 
     def __post_init__(self):
-        check_range("Settings.tool_speed", self.tool_speed, lo=0.0, lo_open=True)
+        check(self)
+        if self.method is None:
+            en = concrete(self.gen.enabled)
+            object.__setattr__(self, "method", "fixed" if en is not None and not en.any() else "relay")
 
 
 def cast_floats(tree, dtype):

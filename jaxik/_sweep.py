@@ -50,33 +50,29 @@ from typing import Any
 import numpy as np
 
 from ._families import FAMILIES, Orientation, family_from_name
-from ._params import ArmParams, DriveParams, GeneratorParams, MetricParams, Settings
+from ._params import Settings
 
 
 class SweepError(ValueError):
     """A sweep file (or override) that cannot be run; the message names file, key and value."""
 
 
-# Setting keys: name -> (kind, low, high, low_open). kind: "float", "method", "indicators", "bool".
-SETTING_KEYS: dict[str, tuple] = {
-    "method": ("method",),
-    "J_th": ("float", 0.0, 1.0, False),
-    "q7_dot": ("float", 0.0, None, False),
-    "dq7": ("float", 0.0, None, True),
-    "tool_speed": ("float", 0.0, None, True),
-    "L1": ("float", 0.0, None, False),
-    "L2": ("float", 0.0, None, True),
-    "L3": ("float", 0.0, None, True),
-    "L4": ("float", 0.0, None, False),
-    "q_max": ("float", 0.0, None, True),
-    **{f"q{i}_max": ("float", 0.0, None, True) for i in range(1, 8)},
-    "omega_max": ("float", 0.0, None, True),
-    **{f"omega{i}_max": ("float", 0.0, None, True) for i in range(1, 7)},
-    "v7_max": ("float", 0.0, None, True),
-    "jump_speed": ("float", 0.0, None, True),
-    "reversal_band": ("float", 0.0, None, False),
-    "indicators": ("indicators",),
-}
+def setting_keys() -> dict[str, tuple]:
+    """Every setting key -> ``(Spec, method or None)``: the shared settings' keys, then
+    each registered method's own parameter keys (all derived from the declarations)."""
+    from . import _methods
+    from ._schema import leaves, specs
+
+    keys: dict[str, tuple] = {}
+    for _, spec in leaves(Settings):
+        for k in spec.sweep_keys():
+            keys[k] = (spec, None)
+    for m in _methods.registered():
+        for spec in specs(m.params) if m.params is not None else ():
+            keys[spec.key] = (spec, m.name)
+    return keys
+
+
 RUN_KEYS = {
     "name": str, "description": str, "seed": int, "trajectories": int, "dt": float,
     "duration": float, "steps": int, "dtype": str, "chunk_size": int, "worst": int,
@@ -84,7 +80,6 @@ RUN_KEYS = {
 SECTION_KEYS = {"family", "families", "group", "grid", "random", "settings"}
 GROUP_KEYS = {"label", "grid", "random"}
 RANDOM_KEYS = {"dist", "low", "high", "count"}
-INDICATOR_NAMES = ("J1", "J2", "J3", "J4", "J5", "J6")
 
 
 @dataclass(frozen=True)
@@ -129,25 +124,19 @@ def _unknown(file, section, key, known):
 
 
 def _check_value(file: str, where: str, key: str, value: Any):
-    spec = SETTING_KEYS[key]
-    kind = spec[0]
-    if kind == "method":
-        if value not in ("fixed", "relay"):
-            raise SweepError(f"{file}: {where} = {value!r}: method must be \"fixed\" or \"relay\"")
+    from . import _methods
+    from ._schema import check_value
+
+    spec, _ = setting_keys()[key]
+    if spec.kind == "method":
+        if value not in _methods.names():
+            raise SweepError(f"{file}: {where} = {value!r}: method must be one of "
+                             f"{', '.join(repr(n) for n in _methods.names())}")
         return value
-    if kind == "indicators":
-        if not isinstance(value, list) or not value or any(v not in INDICATOR_NAMES for v in value):
-            raise SweepError(f"{file}: {where} = {value!r}: indicators must be a non-empty list of names from {list(INDICATOR_NAMES)}")
-        return tuple(sorted(set(value)))
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SweepError(f"{file}: {where} = {value!r}: must be a number")
-    value = float(value)
-    _, lo, hi, lo_open = spec
-    bad = not math.isfinite(value) or (lo is not None and (value <= lo if lo_open else value < lo)) or (hi is not None and value > hi)
-    if bad:
-        rng = f"{'(' if lo_open else '['}{lo}, {'inf' if hi is None else hi}]"
-        raise SweepError(f"{file}: {where} = {value!r}: out of range, must lie in {rng}")
-    return value
+    try:
+        return check_value(where, spec, value)
+    except ValueError as e:
+        raise SweepError(f"{file}: {e}") from None
 
 
 def _random_values(file, where, key, spec, rng):
@@ -181,18 +170,19 @@ def _random_values(file, where, key, spec, rng):
 def _axes(file: str, prefix: str, table: dict, rng) -> tuple[dict, list[tuple[str, list]]]:
     """Fixed values and the (key, values) axes of one group."""
     fixed, axes = {}, []
+    setting_keys_ = setting_keys()
     for key, value in table.items():
         if key in ("grid", "random", "label"):
             continue
-        if key not in SETTING_KEYS:
-            _unknown(file, prefix, key, set(SETTING_KEYS) | GROUP_KEYS)
+        if key not in setting_keys_:
+            _unknown(file, prefix, key, set(setting_keys_) | GROUP_KEYS)
         fixed[key] = _check_value(file, prefix + key, key, value)
     grid = table.get("grid", {})
     if not isinstance(grid, dict):
         raise SweepError(f"{file}: {prefix}grid must be a table of lists")
     for key, values in grid.items():
-        if key not in SETTING_KEYS:
-            _unknown(file, prefix + "grid.", key, SETTING_KEYS)
+        if key not in setting_keys_:
+            _unknown(file, prefix + "grid.", key, setting_keys_)
         if not isinstance(values, list):
             raise SweepError(f"{file}: {prefix}grid.{key} = {values!r}: a grid axis must be a list")
         if not values:
@@ -202,8 +192,8 @@ def _axes(file: str, prefix: str, table: dict, rng) -> tuple[dict, list[tuple[st
     if not isinstance(rand, dict):
         raise SweepError(f"{file}: {prefix}random must be a table")
     for key, spec in rand.items():
-        if key not in SETTING_KEYS or SETTING_KEYS[key][0] != "float":
-            _unknown(file, prefix + "random.", key, [k for k, v in SETTING_KEYS.items() if v[0] == "float"])
+        if key not in setting_keys_ or setting_keys_[key][0].kind != "float":
+            _unknown(file, prefix + "random.", key, [k for k, v in setting_keys_.items() if v[0].kind == "float"])
         axes.append((key, _random_values(file, f"{prefix}random.{key}", key, spec, rng)))
     return fixed, axes
 
@@ -238,9 +228,10 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SweepError(f"{file}: not valid TOML: {e}") from None
+    setting_keys_ = setting_keys()
     for key in doc:
-        if key not in RUN_KEYS and key not in SECTION_KEYS and key not in SETTING_KEYS:
-            _unknown(file, "", key, set(RUN_KEYS) | SECTION_KEYS | set(SETTING_KEYS))
+        if key not in RUN_KEYS and key not in SECTION_KEYS and key not in setting_keys_:
+            _unknown(file, "", key, set(RUN_KEYS) | SECTION_KEYS | set(setting_keys_))
     run = {k: doc[k] for k in RUN_KEYS if k in doc}
     for k, v in (overrides or {}).items():
         if v is not None:
@@ -299,10 +290,10 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
     if not isinstance(base_table, dict):
         raise SweepError(f"{file}: settings must be a table")
     for k in base_table:
-        if k not in SETTING_KEYS:
-            _unknown(file, "settings.", k, SETTING_KEYS)
+        if k not in setting_keys_:
+            _unknown(file, "settings.", k, setting_keys_)
     base, _ = _axes(file, "settings.", base_table, rng)
-    top = {k: doc[k] for k in doc if k in SETTING_KEYS or k in ("grid", "random")}
+    top = {k: doc[k] for k in doc if k in setting_keys_ or k in ("grid", "random")}
     groups = doc.get("group")
     if groups is None:
         groups = [top]
@@ -322,6 +313,12 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
             raise SweepError(f"{file}: {prefix}: axis given twice among {keys}")
         for combo in itertools.product(*[v for _, v in axes]):
             s = {**base, **fixed, **dict(zip(keys, combo)), "label": label}
+            method = s.get("method", "relay")
+            for k in s:
+                owner = setting_keys_.get(k, (None, None))[1]
+                if owner is not None and owner != method:
+                    raise SweepError(f"{file}: {prefix}{k} = {s[k]!r}: a parameter of method {owner!r}, "
+                                     f"but this setting's method is {method!r}")
             settings.append(s)
     return Sweep(name=name, description=str(run.get("description", "")), seed=seed, trajectories=trajectories,
                  dt=dt, steps=steps, dtype=dtype, chunk_size=chunk, worst=worst, families=fams,
@@ -337,18 +334,8 @@ def load_sweep(path, overrides: dict | None = None) -> Sweep:
 
 
 def to_settings(s: dict) -> Settings:
-    """The :class:`Settings` of one setting dict (keys of :data:`SETTING_KEYS`)."""
-    q_max = np.full(6, s.get("q_max", np.pi / 2), float)
-    omega = np.full(6, s.get("omega_max", 1.5), float)
-    for i in range(6):
-        q_max[i] = s.get(f"q{i + 1}_max", q_max[i])
-        omega[i] = s.get(f"omega{i + 1}_max", omega[i])
-    ind = s.get("indicators", INDICATOR_NAMES)
-    arm = ArmParams(L1=s.get("L1", 0.4), L2=s.get("L2", 0.7), L3=s.get("L3", 0.7), L4=s.get("L4", 0.1),
-                    q_max=q_max, q7_max=s.get("q7_max", 3.0))
-    gen = GeneratorParams(J_th=s.get("J_th", 0.9), q7_dot=s.get("q7_dot", 0.3), dq7=s.get("dq7", 0.01),
-                          enabled=s.get("method", "relay") == "relay",
-                          indicators=np.array([n in ind for n in INDICATOR_NAMES]))
-    drive = DriveParams(omega_max=omega, v7_max=s.get("v7_max", 0.5))
-    metric = MetricParams(jump_speed=s.get("jump_speed", 10.0), reversal_band=s.get("reversal_band", 0.01))
-    return Settings(arm=arm, gen=gen, drive=drive, metric=metric, tool_speed=s.get("tool_speed", 0.3))
+    """The :class:`Settings` of one setting dict (keys of :func:`setting_keys`; absent
+    keys keep the declared defaults; no ``method`` means ``"relay"``)."""
+    from ._table import settings_from
+
+    return settings_from(s)

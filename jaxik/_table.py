@@ -2,10 +2,12 @@
 (trajectory, setting)). The column names here are the product's vocabulary: reports,
 recordings and tests read them.
 
-Setting columns: ``method`` ("fixed" or "relay"), ``J_th``, ``q7_dot``, ``dq7``,
-``tool_speed``, ``L1``..``L4``, ``q1_max``..``q6_max``, ``q7_max``,
-``omega1_max``..``omega6_max``, ``v7_max``, ``jump_speed``, ``reversal_band``,
-``J1_on``..``J6_on``.
+Setting columns are derived from the parameter declarations (:mod:`jaxik._schema`,
+listed in ``docs/settings.md``): ``method``, then one column per scalar setting, one per
+element of a vector setting (``q1_max``..``q6_max``, ``omega1_max``..``omega6_max``),
+``J1_on``..``J6_on`` for the indicator set, then each registered method's own
+parameters under their plain keys (NaN on rows of other methods).
+:func:`settings_columns` and :func:`settings_from_row` are the two directions.
 
 Metric columns: ``completed``, ``clean``, ``stop_reason`` ("none", "dead end",
 "unreachable"), ``dead_end``, ``unreachable``, ``stop_step``, ``stop_time``, ``progress``,
@@ -19,23 +21,19 @@ Metric columns: ``completed``, ``clean``, ``stop_reason`` ("none", "dead end",
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pandas as pd
 
 from ._generator import STOP_REASONS
 from ._params import Settings
+from ._schema import INDICATOR_NAMES, Spec, leaves, nested, specs
 
 JOINTS6 = [f"q{i}" for i in range(1, 7)]
 JOINTS7 = [f"q{i}" for i in range(1, 8)]
-INDICATORS = [f"J{i}" for i in range(1, 7)]
+INDICATORS = list(INDICATOR_NAMES)
 
-SETTING_COLUMNS = (
-    ["method", "J_th", "q7_dot", "dq7", "tool_speed", "L1", "L2", "L3", "L4"]
-    + [f"q{i}_max" for i in range(1, 8)]
-    + [f"omega{i}_max" for i in range(1, 7)]
-    + ["v7_max", "jump_speed", "reversal_band"]
-    + [f"{j}_on" for j in INDICATORS]
-)
 
 _PER_JOINT = {
     "jumps": JOINTS6, "reversals": JOINTS6, "max_qdot": JOINTS6,
@@ -44,28 +42,121 @@ _PER_JOINT = {
 _PER_INDICATOR = {"time_above": INDICATORS, "max_J": INDICATORS}
 
 
+def _settings_specs() -> list[tuple[tuple[str, ...], Spec]]:
+    # ``method`` first: it is the first thing a reader of a runs table looks for.
+    found = leaves(Settings)
+    return sorted(found, key=lambda ps: ps[1].kind != "method")
+
+
+# The columns of the settings every method shares (a method's own parameters follow,
+# see :func:`setting_columns`).
+SETTING_COLUMNS = [c for _, s in _settings_specs() for c in s.columns()]
+
+
+def setting_columns() -> list[str]:
+    """Every setting column: the shared ones, then each registered method's parameters."""
+    from . import _methods
+
+    out = list(SETTING_COLUMNS)
+    for m in _methods.registered():
+        for s in (specs(m.params) if m.params is not None else ()):
+            out += [c for c in s.columns() if c not in out]
+    return out
+
+
+def _get(obj, path):
+    for p in path:
+        obj = getattr(obj, p)
+    return obj
+
+
 def settings_columns(settings: Settings) -> dict[str, np.ndarray]:
-    """Columns of a batched :class:`Settings` (leading axis = setting index)."""
-    a = lambda x: np.asarray(x)  # noqa: E731
-    s = settings
-    n = a(s.gen.J_th).reshape(-1).shape[0]
-    cols: dict[str, np.ndarray] = {
-        "method": np.where(a(s.gen.enabled), "relay", "fixed"),
-        "J_th": a(s.gen.J_th), "q7_dot": a(s.gen.q7_dot), "dq7": a(s.gen.dq7),
-        "tool_speed": a(s.tool_speed),
-        "L1": a(s.arm.L1), "L2": a(s.arm.L2), "L3": a(s.arm.L3), "L4": a(s.arm.L4),
-    }
-    for i in range(6):
-        cols[f"q{i + 1}_max"] = a(s.arm.q_max)[..., i]
-    cols["q7_max"] = a(s.arm.q7_max)
-    for i in range(6):
-        cols[f"omega{i + 1}_max"] = a(s.drive.omega_max)[..., i]
-    cols["v7_max"] = a(s.drive.v7_max)
-    cols["jump_speed"] = a(s.metric.jump_speed)
-    cols["reversal_band"] = a(s.metric.reversal_band)
-    for i, j in enumerate(INDICATORS):
-        cols[f"{j}_on"] = a(s.gen.indicators)[..., i]
+    """Columns of a (batched or single) :class:`Settings` (leading axis = setting index)."""
+    n = int(np.asarray(settings.tool_speed).reshape(-1).shape[0])
+    cols: dict[str, np.ndarray] = {}
+    for path, spec in _settings_specs():
+        value = _get(settings, path)
+        if spec.kind == "method":
+            # The pre-registry fixed base (relay kernel, ``gen.enabled`` False) is a fixed row.
+            en = np.asarray(settings.gen.enabled)
+            cols["method"] = np.where(en, value, "fixed") if value == "relay" else np.full(n, value)
+            continue
+        a = np.asarray(value)
+        names = spec.columns()
+        if len(names) > 1:
+            for i, c in enumerate(names):
+                cols[c] = a[..., i]
+        else:
+            cols[names[0]] = a
+    if settings.params is not None:
+        for spec in specs(type(settings.params)):
+            cols[spec.key] = np.asarray(getattr(settings.params, spec.key))
     return {k: np.broadcast_to(v, (n,)).copy() for k, v in cols.items()}
+
+
+def settings_frame(settings: list[Settings]) -> pd.DataFrame:
+    """The setting columns of a list of single settings (any methods), one row each;
+    a method's parameter columns are NaN on the rows of other methods."""
+    frames = [pd.DataFrame(settings_columns(s)) for s in settings]
+    frame = pd.concat(frames, ignore_index=True)
+    return frame[[c for c in setting_columns() if c in frame.columns]]
+
+
+def build(cls, value_of, prefix=()):
+    """An instance of a declared dataclass whose fields are ``value_of(path, spec)``
+    (``dataclasses.MISSING``: keep the declared default)."""
+    kw = {}
+    for spec in specs(cls):
+        v = value_of((*prefix, spec.key), spec)
+        if v is not dataclasses.MISSING:
+            kw[spec.key] = v
+    for name, sub in nested(cls):
+        kw[name] = build(sub, value_of, (*prefix, name))
+    return cls(**kw)
+
+
+def settings_from(values, method_params=None) -> Settings:
+    """The :class:`Settings` of one mapping: either sweep keys (``q_max`` sets all six,
+    ``indicators`` is a list of names) or runs-table columns (``q1_max``..., ``J1_on``...);
+    keys that are absent keep the declared defaults."""
+    from . import _methods
+
+    def value_of(path, spec):
+        if spec.kind == "method":
+            return values.get("method", "relay")
+        if spec.kind == "indicators":
+            if spec.key in values:
+                names = values[spec.key]
+            elif all(c in values for c in spec.columns()):
+                return np.array([bool(values[c]) for c in spec.columns()])
+            else:
+                names = spec.default_value()
+            return np.array([n in names for n in INDICATOR_NAMES])
+        if spec.size:
+            vec = np.full(spec.size, float(values.get(spec.key, spec.default)))
+            for i, k in enumerate(spec.item_keys()):
+                if k in values and not _missing(values[k]):
+                    vec[i] = float(values[k])
+            return vec
+        if spec.key in values and not _missing(values[spec.key]):
+            v = values[spec.key]
+            return float(v) if spec.kind == "float" else v
+        return dataclasses.MISSING
+
+    st = build(Settings, value_of)
+    m = _methods.get(st.method)
+    if m.params is not None:
+        st = dataclasses.replace(st, params=build(m.params, value_of))
+    return st
+
+
+def _missing(v) -> bool:
+    return v is None or (isinstance(v, float) and np.isnan(v))
+
+
+def settings_from_row(row) -> Settings:
+    """The :class:`Settings` of one row of a runs table (its setting columns)."""
+    return settings_from(row.to_dict() if hasattr(row, "to_dict") else dict(row))
 
 
 def metrics_columns(m) -> dict[str, np.ndarray]:

@@ -37,7 +37,7 @@ indicators = [["J1", "J6"], ["J4"]]
 """)
     assert len(sw.settings) == 4
     st = sw.build_settings()
-    assert [bool(s.gen.enabled) for s in st] == [False, False, True, True]
+    assert [s.method for s in st] == ["fixed", "fixed", "relay", "relay"]
     np.testing.assert_array_equal(st[0].gen.indicators, [True, False, False, False, False, True])
     np.testing.assert_array_equal(st[1].gen.indicators, [False, False, False, True, False, False])
     np.testing.assert_allclose(st[0].drive.omega_max, 2.0)

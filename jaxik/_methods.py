@@ -1,0 +1,143 @@
+"""The method registry: named resolvers of the base coordinate q7 (``jaxik.methods``).
+
+A :class:`Method` is one registry entry. The contract:
+
+- ``name``: the value of the sweep key / runs-table column ``method``.
+- ``params``: ``None`` or its own parameter dataclass, declared with
+  :func:`jaxik.schema.param` (and registered as a pytree). Its fields become sweep keys
+  and runs-table columns under their plain names (``k = [0.5, 1.0]`` in a sweep group of
+  that method; a column ``k``, NaN on rows of other methods). A key may not collide with
+  a shared setting key or another method's key (:func:`register` refuses it). The built
+  instance is ``Settings.params``.
+- exactly one of
+  - a per-sample **step**: ``init(dtype, q7_0) -> state`` and
+    ``update(state, pose: Pose, settings: Settings, dt) -> (state, GeneratorOutput)``,
+    a pure function of one pose and one setting (the batch engine vmaps and scans it;
+    ``jaxik.simulate`` scans it). ``state`` is any pytree whose ``q7`` and
+    ``stopped`` fields are what the step means by them; e.g. ``gradient``: params
+    ``k``, ``tau``, ``activation``, state ``(q7, q7_dot, stopped)``;
+  - a **whole-path solver**: ``solve(paths: Path, settings: Settings, steps, dt)
+    -> (Metrics, extras)`` over a batch of paths (leading axis B) and their settings;
+    e.g. ``oracle``: a DP over a q7 grid along each path.
+- ``metrics``: the names of the extra metric columns the method adds; a step gives
+  them with ``finish(state) -> {name: value}`` (per sample), a solver returns them as
+  ``extras`` (batched). Rows of other methods hold NaN there.
+
+The method is static per group: ``Settings.method`` is pytree metadata, so the batch
+engine compiles one kernel per method and runs each chunk's rows of a method through
+that kernel only; a fixed-base row never computes the relay's probes. Adding a method =
+one module defining a :class:`Method` + one :func:`register` call (one line in
+:data:`_BUILTIN` for a shipped one); the sweep parser, the runs table, ``docs/settings.md``
+and the reports read the registry.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import jax.numpy as jnp
+
+from . import _generator as G
+from ._params import cast_floats
+
+
+@dataclass(frozen=True)
+class Method:
+    """A named resolver of q7 (see the module docstring for the contract)."""
+
+    name: str
+    doc: str
+    params: type | None = None
+    init: Callable[[Any, Any], Any] | None = None
+    update: Callable[..., tuple[Any, G.GeneratorOutput]] | None = None
+    solve: Callable[..., tuple[Any, dict]] | None = None
+    metrics: tuple[str, ...] = ()
+    finish: Callable[[Any], dict] | None = None
+
+    def __post_init__(self):
+        step = self.init is not None and self.update is not None
+        if step == (self.solve is not None):
+            raise ValueError(f"method {self.name!r}: give either init and update (a per-sample step) "
+                             "or solve (a whole-path solver), not both or neither")
+
+    @property
+    def is_step(self) -> bool:
+        return self.solve is None
+
+
+_REGISTRY: dict[str, Method] = {}
+
+
+def register(method: Method) -> Method:
+    """Add ``method`` to the registry (its parameter keys must be new)."""
+    from ._params import Settings
+    from ._schema import leaves, specs
+
+    if method.name in _REGISTRY:
+        raise ValueError(f"method {method.name!r} is already registered")
+    taken = {k for _, s in leaves(Settings) for k in s.sweep_keys() + s.columns()}
+    for m in _REGISTRY.values():
+        taken |= {s.key for s in (specs(m.params) if m.params else ())} | set(m.metrics)
+    for s in specs(method.params) if method.params else ():
+        if s.key in taken:
+            raise ValueError(f"method {method.name!r}: parameter key {s.key!r} is already a setting key")
+    _REGISTRY[method.name] = method
+    return method
+
+
+def unregister(name: str) -> None:
+    """Remove a method (tests that register a temporary one)."""
+    _REGISTRY.pop(name, None)
+
+
+def get(name: str) -> Method:
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"unknown method {name!r}; known: {', '.join(_REGISTRY)}") from None
+
+
+def names() -> tuple[str, ...]:
+    return tuple(_REGISTRY)
+
+
+def registered() -> tuple[Method, ...]:
+    return tuple(_REGISTRY.values())
+
+
+# ---------------------------------------------------------------- fixed and relay
+def _init(dtype, q7_0=0.0) -> G.GeneratorState:
+    return G.init(q7_0, dtype)
+
+
+def _fixed_update(state: G.GeneratorState, pose: G.Pose, settings, dt):
+    """The seed's fixed base: one probe at q7_0 (no J+ / J− probes), never moves, stops
+    only where the pose is out of reach. J± are NaN: nothing probed them."""
+    dtype = state.q7.dtype
+    gen = cast_floats(settings.gen, dtype)
+    q, ok, J, Jt = G.probe(pose, state.q7, settings.arm, gen)
+    unreachable = ~state.stopped & ~ok
+    stop_reason = jnp.where(unreachable, G.STOP_UNREACHABLE, G.STOP_NONE).astype(jnp.int32)
+    stopped = state.stopped | unreachable
+    nan = jnp.full((), jnp.nan, dtype)
+    out = G.GeneratorOutput(
+        q=q, q7=state.q7, reachable=ok, J=J, J_total=Jt, J_plus=nan, J_minus=nan,
+        direction=jnp.zeros((), jnp.int32), emitted=~state.stopped & ok, stop_reason=stop_reason, stopped=stopped,
+    )
+    return G.GeneratorState(q7=state.q7, stopped=stopped), out
+
+
+def _relay_update(state: G.GeneratorState, pose: G.Pose, settings, dt):
+    return G.update(state, pose, settings.arm, settings.gen, dt)
+
+
+FIXED = Method("fixed", "The fixed base: q7 stays at q7_0 (the seed's section 2 baseline).",
+               init=_init, update=_fixed_update)
+RELAY = Method("relay", "The seed's relay generator of fig. 7 (jaxik._generator.update); reads Settings.gen.",
+               init=_init, update=_relay_update)
+
+_BUILTIN = (FIXED, RELAY)
+for _m in _BUILTIN:
+    register(_m)
