@@ -1,14 +1,21 @@
 """jaxik: a JAX batch analyzer of the seed's q7 generator for a PUMA-type arm on an underwater vehicle.
 
 The specification is ``shared/MODEL.md`` (a reading of the 2018 seed paper).
+
+The stable surface is :data:`__all__`, grouped by use: a few verbs and the parameter
+classes at the top level, and namespaces for the rest (``jaxik.paths``,
+``jaxik.methods``, ``jaxik.stats``, ``jaxik.table``, ``jaxik.sweeps``, ``jaxik.schema``;
+``jaxik.testing`` holds the NumPy cross-check implementation used by the tests). Other
+names importable from ``jaxik`` are kept for older callers and may move.
 """
 
+from . import methods, paths, schema, stats, sweeps, table
 from ._batch import BatchPlan, batch_metrics, iter_batch, run_batch, sample_paths, stack_settings, use_host_devices
-from ._families import Orientation, Paper, SeedLike, Spline, sample_family
+from ._families import Orientation, Paper, SeedLike, Spline
+from ._batch import sample_family
 from ._generator import STOP_REASONS, GeneratorOutput, GeneratorState, Pose
 from ._generator import init as generator_init
 from ._generator import update as generator_update
-from ._indicators import NAMES as INDICATOR_NAMES
 from ._indicators import combine as combine_indicators
 from ._indicators import indicators
 from ._kinematics import fk, ik, joint_points, wrap
@@ -26,20 +33,21 @@ from ._paths import (
     sample,
     spline_path,
 )
+from ._runner import RunError, SweepResult, run_sweep
+from ._schema import INDICATOR_NAMES
 from ._simulate import Run, simulate
 from ._stats import mean_interval, summarize, wilson
 from ._sweep import Sweep, SweepError, load_sweep, parse_sweep
 from ._trajectory import Trajectory
 
 __all__ = [
-    "BatchPlan", "Orientation", "Paper", "SeedLike", "Spline", "Sweep", "SweepError",
-    "batch_metrics", "iter_batch", "load_sweep", "mean_interval", "parse_sweep", "run_batch",
-    "sample_family", "sample_paths", "stack_settings", "summarize", "use_host_devices", "wilson",
-    "ArmParams", "DriveParams", "Excursion", "GeneratorOutput", "GeneratorParams",
-    "GeneratorState", "INDICATOR_NAMES", "MetricParams", "Metrics", "Path", "PlanarPath",
-    "Pose", "Run", "STOP_REASONS", "Settings", "SplinePath", "Trajectory",
-    "combine_indicators", "constant_orientation", "evaluate", "fk", "generator_init",
-    "generator_update", "ik", "indicators", "joint_points", "planar_path", "sample",
-    "simulate", "spline_path", "wrap",
-    "PAPER_EVENTS", "PaperPoint", "paper_path", "paper_path_spec",
+    # verbs
+    "fk", "ik", "simulate", "run_batch", "iter_batch", "batch_metrics", "run_sweep", "load_sweep", "parse_sweep",
+    "sample", "sample_paths", "paper_path",
+    # parameters and results
+    "Settings", "ArmParams", "GeneratorParams", "DriveParams", "MetricParams",
+    "Trajectory", "Run", "Metrics", "Sweep", "SweepResult", "SweepError", "RunError",
+    "INDICATOR_NAMES", "STOP_REASONS",
+    # namespaces
+    "paths", "methods", "stats", "table", "sweeps", "schema",
 ]

@@ -27,7 +27,7 @@ import pandas as pd
 from jax.sharding import NamedSharding, PartitionSpec as P
 
 from . import _methods, _step
-from ._families import FAMILIES, Paper, SeedLike, Spline, family_from_name, path_keys
+from ._families import FAMILIES, family_from_name, path_keys
 from ._metrics import Metrics
 from ._params import Settings, cast_floats
 from ._paths import Path, arc_length_at, evaluate, sample
@@ -210,7 +210,7 @@ def make_plan(n_paths: int, n_set: int, chunk_size: int) -> BatchPlan:
 def _resolve_family(family):
     if isinstance(family, str):
         return family_from_name(family)
-    if not isinstance(family, (SeedLike, Spline, Paper)):
+    if not isinstance(family, tuple(FAMILIES.values())):
         raise ValueError(f"family must be one of {list(FAMILIES)} or a family object, got {family!r}")
     return family
 
@@ -376,16 +376,26 @@ def run_batch(
 def sample_paths(family, seed: int, ids, steps: int, dt: float, speed=0.3, dtype=None) -> Trajectory:
     """Materialise paths ``ids`` of a batch as a :class:`Trajectory` with a leading batch axis.
 
-    The same paths as :func:`run_batch` with the same ``family`` and ``seed``, sampled at
-    ``steps`` times ``k·dt`` at tool ``speed`` (a scalar or one per id): ``simulate`` on
-    ``traj[i]`` reproduces row ``ids[i]``'s metrics with full history.
+    ``sample(sample_family(family, seed, ids, dtype), steps, dt, speed)``: the same paths
+    as :func:`run_batch` with the same ``family`` and ``seed``, sampled at ``steps`` times
+    ``k·dt`` at tool ``speed`` (a scalar or one per id): ``simulate`` on ``traj[i]``
+    reproduces row ``ids[i]``'s metrics with full history. The arguments follow the two
+    stages: ``(family, seed, ids)`` of :func:`sample_family`, then ``(steps, dt, speed)``
+    of :func:`jaxik.sample`, and ``dtype``.
     """
-    fam = _resolve_family(family)
     validate(1, steps, dt, 1)
     dtype_name = _resolve_dtype(dtype)
     ids = np.atleast_1d(np.asarray(ids))
     with jax.enable_x64(dtype_name == "float64"):
-        keys = path_keys(seed, ids)
-        paths = jax.vmap(lambda k: fam.sample(k, jnp.dtype(dtype_name)))(keys)
+        paths = sample_family(family, seed, ids, dtype_name)
         speed = np.broadcast_to(np.asarray(speed, dtype_name), ids.shape)
         return sample(paths, steps, dt, speed)
+
+
+def sample_family(family, seed: int, ids, dtype=None) -> Path:
+    """The batched :class:`Path` of paths ``ids`` of ``family`` (a name or a family
+    object) for ``seed``: ``family.sample(key_i, dtype)`` with ``key_i`` of ``(seed, i)``."""
+    fam = _resolve_family(family)
+    dtype = jnp.dtype(_resolve_dtype(dtype))
+    keys = path_keys(seed, np.atleast_1d(np.asarray(ids)))
+    return jax.vmap(lambda k: fam.sample(k, dtype))(keys)

@@ -185,10 +185,3 @@ def path_keys(seed: int, ids):
     """The per-path PRNG keys: path ``i`` depends only on ``(seed, i)``."""
     root = jax.random.key(seed)
     return jax.vmap(lambda i: jax.random.fold_in(root, i))(jnp.asarray(ids, jnp.uint32))
-
-
-def sample_family(family, seed: int, ids, dtype=None) -> Path:
-    """The batched :class:`Path` of paths ``ids`` of ``family`` for ``seed``."""
-    dtype = jnp.zeros(()).dtype if dtype is None else jnp.dtype(dtype)
-    keys = path_keys(seed, ids)
-    return jax.vmap(lambda k: family.sample(k, dtype))(keys)

@@ -10,8 +10,9 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 
 from ._params import ArmParams, cast_floats
+from ._schema import INDICATOR_NAMES
 
-NAMES = ("J1", "J2", "J3", "J4", "J5", "J6")
+NAMES = INDICATOR_NAMES  # the one definition: jaxik._schema
 MEANINGS = (
     "joint limit",
     "first singular position",

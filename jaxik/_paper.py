@@ -254,12 +254,19 @@ def paper_path_spec(dtype=None) -> Path:
     return Path(geometry=geometry, orientation=orientation)
 
 
-def paper_path(dt: float = DT_DESIGN, dtype=None) -> Trajectory:
-    """The seed's scenario sampled at ``dt`` at 0.3 m/s, from ``t = 0`` to the end of the path.
+def paper_path(dt: float = DT_DESIGN, dtype=None, speed: float = SPEED) -> Trajectory:
+    """The seed's scenario sampled at ``dt`` at tool ``speed`` (m/s), from ``t = 0`` to the
+    end of the path, in ``dtype`` (default: JAX's default float).
 
-    The events listed in ``docs/paper_path.md`` are measured at ``dt = 0.01`` s (the
-    path is tuned for it; see :data:`PAPER_EVENTS` for the named points).
+    The events listed in ``docs/paper_path.md`` are measured at ``dt = 0.01`` s and
+    0.3 m/s (the path is tuned for them; see :data:`PAPER_EVENTS` for the named points).
     """
+    try:
+        v = float(speed)
+    except (TypeError, ValueError):
+        raise ValueError(f"paper_path: speed must be a finite number > 0, got {speed!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"paper_path: speed must be a finite number > 0, got {speed!r}")
     try:
         step = float(dt)
     except (TypeError, ValueError):
@@ -267,5 +274,5 @@ def paper_path(dt: float = DT_DESIGN, dtype=None) -> Trajectory:
     if not (math.isfinite(step) and step > 0):
         raise ValueError(f"paper_path: dt must be a finite number > 0, got {dt!r}")
     total = _design()["total"]
-    steps = int(math.ceil(total / (SPEED * step) - 1e-9)) + 1
-    return sample(paper_path_spec(dtype), steps, step, SPEED)
+    steps = int(math.ceil(total / (v * step) - 1e-9)) + 1
+    return sample(paper_path_spec(dtype), steps, step, v)

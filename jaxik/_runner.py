@@ -119,12 +119,13 @@ def environment() -> dict:
 
 def compute(out: FsPath, sweep: Sweep, todo: list[Task], progress=None) -> dict:
     """Compute the tasks not yet on disk, writing one part file per chunk as it finishes."""
-    from ._batch import assemble, run_chunk, stack_settings
-    from ._table import settings_columns
+    from ._batch import assemble, group_settings, run_chunk
+    from ._table import settings_frame
 
-    table = stack_settings(sweep.build_settings())
+    built = sweep.build_settings()
+    groups = group_settings(built)
     plan = sweep_plan(sweep)
-    sframe = pd.DataFrame(settings_columns(table))
+    sframe = settings_frame(built)
     labels = np.array([s.get("label", "") for s in sweep.settings], dtype=object)
     parts = out / PARTS
     pending = [t for t in todo if not (parts / t.part_name(sweep)).is_file()]
@@ -132,7 +133,7 @@ def compute(out: FsPath, sweep: Sweep, todo: list[Task], progress=None) -> dict:
     t0 = time.perf_counter()
     for t in pending:
         fam = sweep.families[t.family_index]
-        cols = run_chunk(fam, plan, t.chunk, table, seed=sweep.seed, steps=sweep.steps, dt=sweep.dt,
+        cols = run_chunk(fam, plan, t.chunk, groups, seed=sweep.seed, steps=sweep.steps, dt=sweep.dt,
                          dtype_name=sweep.dtype)
         df = assemble(cols, sframe, fam.name, sweep.seed)
         df.insert(5, "label", labels[df["setting"].to_numpy()])
@@ -184,10 +185,10 @@ def load_runs(out: FsPath) -> pd.DataFrame:
     import pyarrow.parquet as pq
 
     from ._stats import RATES, REALS
-    from ._table import SETTING_COLUMNS
+    from ._table import setting_columns
 
     names = set(pq.read_schema(out / "runs.parquet").names)
-    want = [*SUMMARY_COLUMNS, *SETTING_COLUMNS, *RATES, *REALS]
+    want = [*SUMMARY_COLUMNS, *setting_columns(), *RATES, *REALS]
     return pd.read_parquet(out / "runs.parquet", columns=[c for c in dict.fromkeys(want) if c in names])
 
 
@@ -202,20 +203,24 @@ def summarize_runs(out: FsPath, runs: pd.DataFrame) -> pd.DataFrame:
     return summary
 
 
-def reference_settings(sweep: Sweep):
-    """The (fixed, relay) settings used to re-simulate trajectories for the recording:
-    the first relay setting (the fixed base if the sweep has none) and the first fixed
-    setting (else the relay's own settings with the generator off)."""
+def reference_settings(sweep: Sweep, summary: pd.DataFrame, family: str | None = None):
+    """The ``(index, Settings)`` of the fixed base and the relay that the recording
+    re-simulates: :func:`jaxik.stats.reference_pair` of the summary (the same choice as
+    the report's); a missing method is the other's settings with that method."""
     import dataclasses
 
+    from ._select import reference_pair
+
+    fixed_row, relay_row = reference_pair(summary, family)
     built = sweep.build_settings()
-    relay = next((i for i, s in enumerate(sweep.settings) if s.get("method", "relay") == "relay"), None)
-    fixed = next((i for i, s in enumerate(sweep.settings) if s.get("method", "relay") == "fixed"), None)
-    r = built[relay] if relay is not None else None
-    f = built[fixed] if fixed is not None else dataclasses.replace(r, gen=dataclasses.replace(r.gen, enabled=False))
-    if r is None:
-        r = dataclasses.replace(f, gen=dataclasses.replace(f.gen, enabled=True))
-    return (fixed, f), (relay, r)
+    fi = None if fixed_row is None else int(fixed_row["setting"])
+    ri = None if relay_row is None else int(relay_row["setting"])
+    if fi is None and ri is None:  # no fixed and no relay setting (other methods only)
+        f, r = dataclasses.replace(built[0], method="fixed"), dataclasses.replace(built[0], method="relay")
+    else:
+        f = built[fi] if fi is not None else dataclasses.replace(built[ri], method="fixed")
+        r = built[ri] if ri is not None else dataclasses.replace(built[fi], method="relay")
+    return (fi, f), (ri, r)
 
 
 def worst_rows(runs: pd.DataFrame, setting: int | None, k: int) -> pd.DataFrame:
@@ -232,7 +237,7 @@ def record(out: FsPath, sweep: Sweep, runs: pd.DataFrame, summary: pd.DataFrame,
     from ._batch import sample_paths
     from ._simulate import simulate
 
-    (fixed_i, fixed), (relay_i, relay) = reference_settings(sweep)
+    (fixed_i, fixed), (relay_i, relay) = reference_settings(sweep, summary)
     trajs = []
     pairs = []
     for rank, row in enumerate(worst_rows(runs, relay_i, sweep.worst).itertuples()):
@@ -241,7 +246,7 @@ def record(out: FsPath, sweep: Sweep, runs: pd.DataFrame, summary: pd.DataFrame,
         for method, st in (("fixed", fixed), ("relay", relay)):
             traj = sample_paths(fam, sweep.seed, [row.trajectory], sweep.steps, sweep.dt,
                                 speed=float(np.asarray(st.tool_speed)), dtype=sweep.dtype)[0]
-            run = simulate(traj, st.arm, st.gen, st.drive, st.metric)
+            run = simulate(traj, st)
             label = f"{row.family} #{row.trajectory} ({method}), worst rank {rank + 1}"
             trajs.append((f"{base}/{method}", run, traj, st.arm, float(np.asarray(st.gen.J_th)), label))
         pairs.append((f"{base}/fixed", f"{base}/relay", f"worst {rank + 1}: {row.family} #{row.trajectory}"))
@@ -255,16 +260,241 @@ def record(out: FsPath, sweep: Sweep, runs: pd.DataFrame, summary: pd.DataFrame,
                                      recording_name=f"jaxik sweep {sweep.name}")
 
 
-def paper_scenario(sweep: Sweep):
-    """The seed's scenario with the sweep's reference settings: (traj, fixed run, relay run), arm, J_th."""
-    from ._paper import paper_path
-    from ._simulate import simulate
+def paper_scenario(summary: pd.DataFrame, *, dt: float, dtype: str, family: str | None = None):
+    """The seed's scenario (``jaxik.paper_path``) at the sweep's ``dt``, dtype and each
+    setting's tool speed, under the representative fixed and relay settings of
+    ``family`` (default: ``"paper"`` if the sweep has it, else the first family):
+    ``((traj, fixed run, relay run), arm, J_th)``. ``python -m reports`` and
+    ``jaxik.run_sweep`` both call it."""
+    import dataclasses
 
-    (_, fixed), (_, relay) = reference_settings(sweep)
     import jax
 
-    with jax.enable_x64(sweep.dtype == "float64"):
-        traj = paper_path(dt=sweep.dt)
-        fr = simulate(traj, fixed.arm, fixed.gen, fixed.drive, fixed.metric)
-        rr_ = simulate(traj, relay.arm, relay.gen, relay.drive, relay.metric)
+    from ._paper import paper_path
+    from ._params import Settings
+    from ._select import reference_pair
+    from ._simulate import simulate
+    from ._table import settings_from_row
+
+    if family is None:
+        family = "paper" if "paper" in set(summary["family"]) else (summary["family"].iloc[0] if len(summary) else None)
+    fixed_row, relay_row = reference_pair(summary, family) if family is not None else (None, None)
+    fixed = settings_from_row(fixed_row) if fixed_row is not None else None
+    relay = settings_from_row(relay_row) if relay_row is not None else None
+    if fixed is None:
+        fixed = dataclasses.replace(relay if relay is not None else Settings(), method="fixed")
+    if relay is None:
+        relay = dataclasses.replace(fixed, method="relay")
+    runs = []
+    with jax.enable_x64(dtype == "float64"):
+        for st in (fixed, relay):
+            traj = paper_path(dt=dt, speed=float(np.asarray(st.tool_speed)), dtype=dtype)
+            runs.append((traj, simulate(traj, st)))
+    (traj, fr), (_, rr_) = runs
     return (traj, fr, rr_), relay.arm, float(np.asarray(relay.gen.J_th))
+
+
+# ---------------------------------------------------------------- the library entry point
+@dataclass
+class SweepResult:
+    """What :func:`run_sweep` did: the output folder and, on process 0, the products."""
+
+    out: FsPath
+    sweep: Sweep
+    process_id: int
+    stats: dict
+    runs: pd.DataFrame | None = None
+    summary: pd.DataFrame | None = None
+    report: dict | None = None
+    wall_s: float = 0.0
+
+    @property
+    def files(self) -> list[FsPath]:
+        names = ("runs.parquet", "summary.csv", "summary.parquet", "recording.rrd", "report.html", "report.md",
+                 "sweep.toml", "meta.json")
+        return [self.out / n for n in names if (self.out / n).exists()]
+
+
+def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, overrides: dict | None = None,
+              recording: bool = True, report: bool = True, progress=None, group=None) -> SweepResult:
+    """Run a sweep into an output folder: parts, ``runs.parquet``, summary, report,
+    recording and ``meta.json`` (what ``run_sweep.py`` does).
+
+    Args:
+        sweep: a sweep file's path or a :class:`jaxik.sweeps.Sweep`.
+        out: the output folder (default ``runs/<name>-<timestamp>``); with ``resume``,
+            the folder to complete (same sweep: its fingerprint is checked).
+        force: overwrite a previous run's outputs in ``out``.
+        overrides: run-level keys replacing the file's (``trajectories``, ``seed``, ``dtype``).
+        recording, report: write ``recording.rrd`` / ``report.html`` + ``report.md``.
+        progress: called as ``progress(trajectory_steps_done, total)`` after each chunk.
+        group: a multi-process :class:`jaxik._distributed.Group` (from
+            ``jaxik._distributed.start``); default: this process alone.
+
+    Returns a :class:`SweepResult`. Raises :class:`jaxik.sweeps.SweepError` (bad sweep),
+    :class:`RunError` (bad folder) or ``jaxik._distributed.DistributedError``.
+    """
+    import datetime as _dt
+
+    from . import _distributed as dist
+    from ._sweep import load_sweep
+
+    if resume and force:
+        raise RunError("resume and force exclude each other")
+    if not isinstance(sweep, Sweep):
+        sweep = load_sweep(sweep, overrides)
+    elif overrides:
+        raise RunError("overrides apply to a sweep file; pass them to jaxik.load_sweep for a Sweep")
+    if out is None:
+        if resume:
+            raise RunError("resume needs the folder to complete (out)")
+        out = FsPath("runs") / f"{sweep.name}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    out = FsPath(out)
+    own_group = group is None
+    group = dist.start() if own_group else group
+    try:
+        return _run(sweep, out, group, resume=resume, force=force, recording=recording, report=report,
+                    progress=progress)
+    except BaseException as e:
+        group.abort(str(e) if not isinstance(e, KeyboardInterrupt) else "interrupted")
+        raise
+    finally:
+        if own_group:
+            group.close()
+
+
+def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, progress) -> SweepResult:
+    import datetime as _dt
+
+    t_start = time.perf_counter()
+    all_tasks = tasks(sweep)
+
+    def prepare():  # process 0 only, once every process has shown the same sweep
+        prepare_folder(out, sweep, force=force, resume=resume)
+        return [i for i, t in enumerate(all_tasks) if not (out / PARTS / t.part_name(sweep)).is_file()]
+
+    pending = group.agree(sweep.fingerprint(), prepare, out)
+    todo = [all_tasks[i] for i in group.share(pending)]
+    plan = sweep_plan(sweep)
+    total = sum(len(plan.rows(t.chunk)) for t in todo) * sweep.steps
+    done = [0]
+
+    def step(n):
+        done[0] += n
+        if progress is not None:
+            progress(done[0], total)
+
+    stats = compute(out, sweep, todo, progress=step)
+    group.done()
+    result = SweepResult(out=out, sweep=sweep, process_id=group.process_id, stats=stats)
+    if group.process_id != 0:
+        return result
+    group.wait_all(timeout_s=None)
+
+    merge(out, sweep)
+    runs = load_runs(out)
+    summary = summarize_runs(out, runs)  # computed once, passed on
+    rep = None
+    if report:
+        import reports
+
+        rep = reports.build_report(out, summary=summary)
+    if recording:
+        paper = (rep or {}).get("paper") or paper_scenario(summary, dt=sweep.dt, dtype=sweep.dtype)
+        record(out, sweep, runs, summary, rep.get("findings_md") if rep else None, paper_runs=paper)
+    wall = time.perf_counter() - t_start
+    write_meta(out, sweep, {**environment(), "wall_s": wall, **stats, "rows": len(runs),
+                            "completed_at": _dt.datetime.now().isoformat(timespec="seconds")})
+    result.runs, result.summary, result.report, result.wall_s = runs, summary, rep, wall
+    return result
+
+
+# ---------------------------------------------------------------- helpers of the CLI
+def check_process_args(coordinator, num_processes, process_id, distributed, out) -> None:
+    """The multi-process options, checked before JAX starts (``RunError``)."""
+    multi = any(v is not None for v in (coordinator, num_processes, process_id))
+    if multi:
+        if coordinator is None or num_processes is None or process_id is None:
+            raise RunError("a multi-process run needs --coordinator, --num-processes and --process-id together")
+        if num_processes < 1:
+            raise RunError(f"--num-processes {num_processes}: must be >= 1")
+        if not 0 <= process_id < num_processes:
+            raise RunError(f"--process-id {process_id}: must lie in [0, {num_processes})")
+        if ":" not in coordinator:
+            raise RunError(f"--coordinator {coordinator!r}: must be HOST:PORT")
+    if (multi or distributed) and out is None:
+        raise RunError("a multi-process run needs --out DIR (or --resume DIR): the same folder, on a file system "
+                       "shared by every process")
+
+
+def check_cli_args(args) -> None:
+    """The options of ``run_sweep.py`` that need no sweep (``RunError``)."""
+    if args.force and args.resume:
+        raise RunError("--force and --resume exclude each other")
+    if args.trajectories is not None and args.trajectories < 1:
+        raise RunError(f"--trajectories {args.trajectories}: must be >= 1")
+    if args.seed is not None and args.seed < 0:
+        raise RunError(f"--seed {args.seed}: must be >= 0")
+    check_process_args(args.coordinator, args.num_processes, args.process_id, args.distributed,
+                       args.resume or args.out)
+
+
+class _Bar:
+    """A tqdm bar as a ``progress(done, total)`` callable."""
+
+    def __init__(self, desc: str):
+        from tqdm import tqdm
+
+        self.bar = tqdm(unit="step", unit_scale=True, dynamic_ncols=True, desc=desc)
+
+    def __call__(self, done: int, total: int) -> None:
+        self.bar.total = total
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def progress_bar(sweep: Sweep, group) -> _Bar:
+    tag = f" [process {group.process_id}/{group.num_processes}]" if group.num_processes > 1 else ""
+    return _Bar(sweep.name + tag)
+
+
+def default_out(sweep: Sweep) -> FsPath:
+    import datetime as _dt
+
+    return FsPath("runs") / f"{sweep.name}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+
+
+def use_compile_cache(cache: str | None) -> None:
+    """JAX's persistent compile cache in ``cache`` (default ``~/.cache/jaxik/xla``; ``"off"``: none)."""
+    import jax
+
+    cache = cache or str(FsPath.home() / ".cache" / "jaxik" / "xla")
+    if cache != "off":
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def summary_text(result: SweepResult) -> str:
+    """The terminal table of a finished run and the list of files written."""
+    sweep, summary, stats = result.sweep, result.summary, result.stats
+    cols = []
+    for r in summary.itertuples():
+        cols.append((
+            r.family, str(r.setting), str(getattr(r, "label", "")), r.method,
+            f"{r.J_th:g}", f"{r.q7_dot:g}",
+            f"{r.clean_rate:6.1%} [{r.clean_lo:.1%}, {r.clean_hi:.1%}]",
+            f"{r.jump_rate:6.1%}", f"{r.violation_rate:6.1%}", f"{r.base_travel_median:.2f}",
+        ))
+    head = ("family", "set", "label", "method", "J_th", "q7_dot", "clean completion [95% CI]", "jump", "violation",
+            "base travel (m, median)")
+    widths = [max(len(h), *(len(c[i]) for c in cols)) for i, h in enumerate(head)]
+    line = lambda row: "  ".join(v.ljust(w) for v, w in zip(row, widths))  # noqa: E731
+    lines = ["", line(head), "  ".join("-" * w for w in widths), *map(line, cols)]
+    nf = len(sweep.families)
+    rate = f"; {stats['steps_per_s'] / 1e6:.2f} M trajectory-steps/s" if stats.get("steps_per_s") else ""
+    lines += ["", f"{len(result.runs)} rows ({sweep.trajectories} trajectories x {len(sweep.settings)} settings x "
+              f"{nf} famil{'y' if nf == 1 else 'ies'}), {sweep.steps} steps each, in {result.wall_s:.1f} s{rate}",
+              f"written to {result.out}/:", *(f"  {p}" for p in result.files)]
+    return "\n".join(lines)

@@ -68,7 +68,7 @@ def _simulate(traj: Trajectory, settings: Settings, q7_0) -> Run:
         hist = (last_q, out, smp)
         return (carry, last_q), hist
 
-    carry0 = (_step.init(dtype, q7_0), jnp.full(6, jnp.nan, dtype))
+    carry0 = (_step.init(dtype, q7_0, settings.method), jnp.full(6, jnp.nan, dtype))
     xs = (traj.r, traj.a, traj.b, s_all, traj.t, jnp.arange(T, dtype=jnp.int32))
     (carry, _), (q_hist, out, smp) = jax.lax.scan(body, carry0, xs)
     # q7 after a stop holds its last emitted value.
@@ -103,31 +103,49 @@ def _check_unbatched(name, value, ref):
 
 def simulate(
     traj: Trajectory,
-    arm: ArmParams | None = None,
+    settings: Settings | ArmParams | None = None,
     gen: GeneratorParams | None = None,
     drive: DriveParams | None = None,
     metric: MetricParams | None = None,
     q7_0: float = 0.0,
+    *,
+    arm: ArmParams | None = None,
 ) -> Run:
-    """Run the generator (or the fixed base, ``gen.enabled = False``) along one trajectory.
+    """Run one setting's method along one trajectory, with full histories.
+
+    ``simulate(traj, settings)`` takes a :class:`jaxik.Settings` (its ``method``: the
+    fixed base, the relay, or any registered per-sample method). The older spelling
+    ``simulate(traj, arm, gen, drive, metric)`` still works (``gen.enabled = False`` is
+    the fixed base).
 
     Args:
         traj: one sampled path (no batch axis); ``dt`` is its sampling step.
-        arm, gen, drive, metric: parameters (seed defaults when omitted).
+        settings: one :class:`jaxik.Settings` (or, the older spelling, the ``ArmParams``).
+        gen, drive, metric: the older spelling's parameters (seed defaults when omitted).
         q7_0: the vehicle's start position.
 
     Returns:
         A :class:`Run` with full histories and summary ``metrics``.
     """
-    arm = ArmParams() if arm is None else arm
-    gen = GeneratorParams() if gen is None else gen
-    drive = DriveParams() if drive is None else drive
-    metric = MetricParams() if metric is None else metric
+    if isinstance(settings, Settings):
+        if any(v is not None for v in (gen, drive, metric, arm)):
+            raise ValueError("simulate(traj, settings) takes the parameters inside the Settings, "
+                             "not also as arm/gen/drive/metric")
+        _check_unbatched("settings", settings, Settings())
+    else:
+        if settings is not None and arm is not None:
+            raise ValueError("simulate: arm given twice (positionally and as arm=)")
+        arm = settings if settings is not None else arm
+        arm = ArmParams() if arm is None else arm
+        gen = GeneratorParams() if gen is None else gen
+        drive = DriveParams() if drive is None else drive
+        metric = MetricParams() if metric is None else metric
+        for name, value, cls in (("arm", arm, ArmParams), ("gen", gen, GeneratorParams),
+                                 ("drive", drive, DriveParams), ("metric", metric, MetricParams)):
+            _check_type(name, value, cls)
+            _check_unbatched(name, value, cls())
+        settings = Settings(arm=arm, gen=gen, drive=drive, metric=metric)
     _check_type("traj", traj, Trajectory)
-    for name, value, cls in (("arm", arm, ArmParams), ("gen", gen, GeneratorParams),
-                             ("drive", drive, DriveParams), ("metric", metric, MetricParams)):
-        _check_type(name, value, cls)
-        _check_unbatched(name, value, cls())
     if jnp.ndim(traj.t) != 1:
         raise ValueError(f"simulate takes one trajectory: traj.t must be 1-D, got shape {jnp.shape(traj.t)}")
     import numpy as np
@@ -138,5 +156,4 @@ def simulate(
     dtype = r.dtype if jnp.issubdtype(r.dtype, jnp.floating) else jnp.float32
     cast = lambda x: None if x is None else jnp.asarray(x, dtype)  # noqa: E731
     traj = Trajectory(t=cast(traj.t), r=cast(traj.r), a=cast(traj.a), b=cast(traj.b), s=cast(traj.s))
-    settings = Settings(arm=arm, gen=gen, drive=drive, metric=metric)
     return _simulate(traj, settings, jnp.asarray(q7_0, dtype))

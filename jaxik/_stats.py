@@ -38,29 +38,11 @@ def wilson(k, n, z: float = Z95):
     return lo, hi
 
 
-def _t_quantile(df: int, p: float = 0.975) -> float:
-    # Student-t quantile without SciPy: Cornish–Fisher expansion around the normal
-    # quantile (Abramowitz & Stegun 26.7.5), accurate to ~1e-4 for df >= 3; exact
-    # table values below that.
-    table = {1: 12.706204736, 2: 4.302652730, 3: 3.182446305, 4: 2.776445105}
-    if df in table and p == 0.975:
-        return table[df]
-    z = Z95 if p == 0.975 else float(np.sqrt(2) * _erfinv(2 * p - 1))
-    g1 = (z**3 + z) / 4
-    g2 = (5 * z**5 + 16 * z**3 + 3 * z) / 96
-    g3 = (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / 384
-    g4 = (79 * z**9 + 776 * z**7 + 1482 * z**5 - 1920 * z**3 - 945 * z) / 92160
-    return z + g1 / df + g2 / df**2 + g3 / df**3 + g4 / df**4
+def t_quantile(df: int, p: float = 0.975) -> float:
+    """The Student-t quantile ``t_{p, df}`` (SciPy)."""
+    from scipy.stats import t
 
-
-def _erfinv(y: float) -> float:
-    # Newton on math.erf; only used for non-default confidence levels.
-    import math
-
-    x = 0.0
-    for _ in range(60):
-        x -= (math.erf(x) - y) / (2 / math.sqrt(math.pi) * math.exp(-x * x))
-    return x
+    return float(t.ppf(p, df))
 
 
 def mean_interval(x, confidence: float = 0.95):
@@ -72,7 +54,7 @@ def mean_interval(x, confidence: float = 0.95):
     m = float(x.mean())
     if n < 2:
         return m, m, m
-    half = _t_quantile(n - 1, 0.5 + confidence / 2) * float(x.std(ddof=1)) / np.sqrt(n)
+    half = t_quantile(n - 1, 0.5 + confidence / 2) * float(x.std(ddof=1)) / np.sqrt(n)
     return m, m - half, m + half
 
 
@@ -85,14 +67,14 @@ def summarize(runs: pd.DataFrame, by=("setting",)) -> pd.DataFrame:
     dead_end, unreachable: ``R_rate``, ``R_lo``, ``R_hi``; for each real metric ``M``:
     ``M_mean``, ``M_mean_lo``, ``M_mean_hi``, ``M_median``, ``M_p95``, ``M_max``.
     """
-    from ._table import SETTING_COLUMNS
+    from ._table import setting_columns
 
     by = list(by)
     rows = []
     for key, g in runs.groupby(by, sort=True):
         key = key if isinstance(key, tuple) else (key,)
         row = dict(zip(by, key))
-        for col in ("family", "method", *SETTING_COLUMNS):
+        for col in ("family", "method", *setting_columns()):
             if col in g and col not in row and g[col].nunique(dropna=False) == 1:
                 row[col] = g[col].iloc[0]
         n = len(g)

@@ -49,9 +49,10 @@ from jaxtyping import Float
 
 from ._generator import STOP_REASONS
 from ._params import ArmParams
+from ._schema import INDICATOR_NAMES
 from ._simulate import Run
 from ._stats import RATES, REALS
-from ._table import SETTING_COLUMNS
+from ._table import setting_columns
 from ._trajectory import Trajectory
 
 TIMELINE = "time"
@@ -59,7 +60,7 @@ SETTING_TIMELINE = "setting"
 HISTOGRAMS = ("base_travel", "contour_max", "jumps")
 HIST_BINS = 30
 JOINT_NAMES = tuple(f"q{i}" for i in range(1, 8))
-INDICATOR_NAMES = tuple(f"J{i}" for i in range(1, 7))
+
 # Summary statistics of a real metric, in the order they are logged.
 REAL_STATS = ("mean", "mean_lo", "mean_hi", "median", "p95", "max")
 
@@ -292,7 +293,7 @@ def setting_labels(summary) -> list[str]:
     """
     idx = _setting_index(summary)
     shown = [c for c in ("J_th", "q7_dot", "dq7") if c in summary]
-    shown += [c for c in SETTING_COLUMNS if c in summary and c not in shown and c != "method"
+    shown += [c for c in setting_columns() if c in summary and c not in shown and c != "method"
               and summary[c].nunique(dropna=False) > 1]
     names = summary["setting"].astype(str).tolist() if "setting" in summary else [str(k) for k in idx]
     out = []

@@ -15,15 +15,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from jaxik._stats import summarize, wilson
-from jaxik._table import INDICATORS, JOINTS6, JOINTS7, SETTING_COLUMNS
+from jaxik.stats import best_setting, is_seed_setting, matched_fixed, summarize, wilson
+from jaxik.stats import representatives as reference_settings
+from jaxik.table import INDICATORS, JOINTS6, JOINTS7, setting_columns
 
-from ._load import METHODS
-
-# Parameters that only the relay generator reads: the fixed base ignores them.
-GEN_COLUMNS = ("J_th", "q7_dot", "dq7") + tuple(f"{j}_on" for j in INDICATORS)
-# The seed's generator settings (MODEL.md, "Parameters used in the seed").
-SEED_GEN = {"J_th": 0.9, "q7_dot": 0.3, "dq7": 0.01, **{f"{j}_on": True for j in INDICATORS}}
+from ._load import methods
 RATE_NAMES = ("clean", "jump", "violation", "dead_end", "unreachable")
 RATE_TITLES = {"clean": "clean completion", "completed": "completion", "jump": "jump",
                "violation": "limit violation", "dead_end": "dead end", "unreachable": "unreachable"}
@@ -72,15 +68,15 @@ def newcombe(k1, n1, k2, n2):
 
 def varying_columns(frame: pd.DataFrame) -> list[str]:
     """Setting columns (other than ``method``) that take more than one value in ``frame``."""
-    return [c for c in SETTING_COLUMNS
+    return [c for c in setting_columns()
             if c != "method" and c in frame.columns and frame[c].nunique(dropna=False) > 1]
 
 
-def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
-    """The per-(family, setting) summary: :func:`jaxik._stats.summarize` plus relay use
-    (median/p95 of base direction changes, median moving fraction), a ``label`` and the
-    list of parameters varied within each (family, method)."""
-    summ = summarize(runs, by=("family", "setting"))
+def summary_table(runs: pd.DataFrame, summary: pd.DataFrame | None = None) -> pd.DataFrame:
+    """The per-(family, setting) summary: :func:`jaxik.stats.summarize` (``summary`` when
+    the caller computed it already) plus relay use (median/p95 of base direction changes,
+    median moving fraction), a ``label`` and the parameters varied within each (family, method)."""
+    summ = summarize(runs, by=("family", "setting")) if summary is None else summary.drop(columns="label", errors="ignore")
     g = runs.groupby(["family", "setting"], sort=True)
     extra = pd.DataFrame({
         "base_direction_changes_median": g["base_direction_changes"].median(),
@@ -98,7 +94,7 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
             parts = [f"{c}={fmt_param(first[c])}" for c in cols]
             labels[(fam, s)] = method + (" " + " ".join(parts) if parts else "")
     summ["label"] = [labels[(f, s)] for f, s in zip(summ["family"], summ["setting"])]
-    order = {m: i for i, m in enumerate(METHODS)}
+    order = {m: i for i, m in enumerate(methods(runs))}
     summ["_m"] = summ["method"].map(order)
     summ = summ.sort_values(["family", "_m", "setting"]).drop(columns="_m").reset_index(drop=True)
     summ.attrs["varied"] = varied
@@ -107,46 +103,6 @@ def summary_table(runs: pd.DataFrame) -> pd.DataFrame:
 
 def _counts(runs: pd.DataFrame, fam, setting) -> pd.DataFrame:
     return runs[(runs["family"] == fam) & (runs["setting"] == setting)]
-
-
-def is_seed_setting(row) -> bool:
-    for c, v in SEED_GEN.items():
-        if c not in row or pd.isna(row[c]):
-            return False
-        if isinstance(v, bool):
-            if bool(row[c]) != v:
-                return False
-        elif not np.isclose(float(row[c]), v, rtol=1e-6, atol=1e-9):
-            return False
-    return True
-
-
-def best_setting(rows: pd.DataFrame):
-    """The setting with the highest clean-rate lower bound (then rate, then least base travel)."""
-    if len(rows) == 0:
-        return None
-    key = rows.assign(_t=-rows["base_travel_median"]).sort_values(
-        ["clean_lo", "clean_rate", "_t", "setting"], ascending=[False, False, False, True])
-    return key.iloc[0]
-
-
-def matched_fixed(summ: pd.DataFrame, relay_row):
-    """The fixed-base setting of the same family that agrees with ``relay_row`` on every
-    setting column the fixed base reads (all but the generator's); ``None`` if there is
-    none. With several (a fixed base crossed with a generator grid) the first is used:
-    they are the same runs."""
-    fixed = summ[(summ["family"] == relay_row["family"]) & (summ["method"] == "fixed")]
-    if len(fixed) == 0:
-        return None
-    cols = [c for c in SETTING_COLUMNS if c not in GEN_COLUMNS and c != "method"
-            and c in fixed.columns and c in relay_row.index]
-    ok = np.ones(len(fixed), bool)
-    for c in cols:
-        a, b = fixed[c].to_numpy(), relay_row[c]
-        ok &= (a == b) if not isinstance(b, (float, np.floating)) else np.isclose(a.astype(float), float(b))
-    if ok.any():
-        return fixed[ok].iloc[0]
-    return fixed.iloc[0] if len(fixed) == 1 else None
 
 
 # ---------------------------------------------------------------- findings
@@ -186,8 +142,8 @@ def overview(runs: pd.DataFrame, summ: pd.DataFrame) -> Finding:
         r = runs[runs["family"] == fam]
         s = summ[summ["family"] == fam]
         ntraj = r["trajectory"].nunique() if "trajectory" in r.columns else int(s["n"].max())
-        methods = ", ".join(f"{(s['method'] == m).sum()} {m}" for m in METHODS if (s["method"] == m).any())
-        parts.append(f"{fam}: {ntraj} trajectories × {len(s)} settings ({methods})")
+        counts = ", ".join(f"{(s['method'] == m).sum()} {m}" for m in methods(s))
+        parts.append(f"{fam}: {ntraj} trajectories × {len(s)} settings ({counts})")
     text = (f"The sweep holds {len(runs)} runs (one per trajectory and setting) in "
             f"{len(fams)} path famil{'y' if len(fams) == 1 else 'ies'}: " + "; ".join(parts) + ".")
     return Finding("overview", None, text, {"runs": int(len(runs)), "families": fams, "settings": int(len(summ))})
@@ -195,7 +151,7 @@ def overview(runs: pd.DataFrame, summ: pd.DataFrame) -> Finding:
 
 def robust_findings(summ_f: pd.DataFrame, fam: str, level: float) -> list[Finding]:
     out = []
-    for method in METHODS:
+    for method in methods(summ_f):
         rows = summ_f[summ_f["method"] == method]
         if len(rows) == 0:
             continue
@@ -217,19 +173,6 @@ def robust_findings(summ_f: pd.DataFrame, fam: str, level: float) -> list[Findin
             "best_setting": int(best["setting"]), "best_label": best["label"], "best_clean": _rate_values(best, "clean"),
         }))
     return out
-
-
-def reference_settings(summ_f: pd.DataFrame):
-    """The relay settings the report looks at closely: the seed's (if swept) and the best."""
-    relay = summ_f[summ_f["method"] == "relay"]
-    refs = []
-    seed = relay[[is_seed_setting(r) for _, r in relay.iterrows()]] if len(relay) else relay
-    if len(seed):
-        refs.append(("the seed's settings", seed.iloc[0]))
-    best = best_setting(relay)
-    if best is not None and not any(r["setting"] == best["setting"] for _, r in refs):
-        refs.append(("the best relay setting", best))
-    return refs
 
 
 def comparison_findings(runs, summ_f: pd.DataFrame, fam: str) -> list[Finding]:

@@ -56,7 +56,8 @@ def findings_markdown(found: list[Finding]) -> str:
 
 
 def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None,
-                 robust_level: float = DEFAULT_ROBUST_LEVEL, runs: pd.DataFrame | None = None) -> dict:
+                 robust_level: float = DEFAULT_ROBUST_LEVEL, runs: pd.DataFrame | None = None,
+                 summary: pd.DataFrame | None = None) -> dict:
     """Turn ``run_dir/runs.parquet`` into ``report.html``, ``report.md`` and ``figures/*.png``.
 
     Args:
@@ -70,11 +71,14 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
             clean-completion rate reaches this level.
         runs: the runs table itself, instead of reading ``runs.parquet`` (the report is
             still written to ``run_dir``).
+        summary: the per-(family, setting) :func:`jaxik.stats.summarize` of these runs,
+            when the caller has it (``jaxik.run_sweep``): it is not computed again.
 
     Returns:
         ``{"html", "md", "figures"}`` (paths), ``"summary"`` (the per-setting DataFrame
         whose numbers the report prints), ``"findings"`` (list of dicts: topic, family,
-        text, values), ``"findings_md"`` (Markdown) and ``"notes"``.
+        text, values), ``"findings_md"`` (Markdown), ``"notes"`` and ``"paper"`` (the
+        re-simulated seed's scenario of :func:`jaxik.sweeps.paper_scenario`, or ``None``).
 
     Raises:
         ReportError: the runs table is missing, unreadable or lacks required columns.
@@ -91,7 +95,7 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
         runs = check_runs(runs)
     pair = _paper.as_pair(paper_runs)
 
-    summ = summary_table(runs)
+    summ = summary_table(runs, summary)
     found = compute_findings(runs, summ, robust_level)
     notes: list[str] = []
 
@@ -100,11 +104,13 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
     dist = _figures.distributions(runs)
     notes += n1 + n2
 
+    scenario = None
     if pair is None:
         want = ("paper" in set(runs["family"])) if simulate_paper is None else simulate_paper
         if want:
             try:
-                pair, note = _paper.simulate_from_sweep(summ, out_dir)
+                scenario, note = _paper.simulate_from_sweep(summ, out_dir)
+                pair = scenario[0][1:]
             except Exception as exc:  # noqa: BLE001 - the sweep's report must not be lost to it
                 pair, note = None, f"The seed's scenario could not be simulated ({type(exc).__name__}: {exc})."
             if note:
@@ -177,4 +183,5 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
     return {
         "html": html_path, "md": md_path, "figures": fig_paths, "summary": summ,
         "findings": [f.as_dict() for f in found], "findings_md": md_findings, "notes": notes,
+        "paper": scenario,
     }

@@ -14,9 +14,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from jaxik._generator import STOP_REASONS
-from jaxik._stats import RATES, REALS
-from jaxik._table import INDICATORS, JOINTS6, JOINTS7, SETTING_COLUMNS
+import jaxik
+from jaxik.stats import RATES, REALS
+from jaxik.table import INDICATORS, JOINTS6, JOINTS7, setting_columns
+
+STOP_REASONS = jaxik.STOP_REASONS
 
 RUNS_FILE = "runs.parquet"
 
@@ -30,7 +32,16 @@ REQUIRED = (
     + tuple(f"limit_steps_{j}" for j in JOINTS7)
     + tuple(f"time_above_{j}" for j in INDICATORS)
 )
-METHODS = ("fixed", "relay")
+
+
+def methods(frame: pd.DataFrame | None = None) -> tuple[str, ...]:
+    """The registered methods (:mod:`jaxik.methods`), in registry order; with ``frame``,
+    only those present in its ``method`` column."""
+    names = jaxik.methods.names()
+    if frame is None:
+        return names
+    present = set(frame["method"])
+    return tuple(m for m in names if m in present)
 
 
 class ReportError(ValueError):
@@ -68,9 +79,9 @@ def check_runs(runs: pd.DataFrame, where: str = "runs table") -> pd.DataFrame:
         shown = ", ".join(missing[:12]) + (f" and {len(missing) - 12} more" if len(missing) > 12 else "")
         raise ReportError(f"{where}: missing column(s) {shown} (see jaxik/_table.py for the runs-table columns)")
     runs = runs.copy()
-    bad_methods = sorted(set(runs["method"].astype(str)) - set(METHODS))
+    bad_methods = sorted(set(runs["method"].astype(str)) - set(methods()))
     if bad_methods:
-        raise ReportError(f"{where}: column 'method' holds {bad_methods}; expected 'fixed' or 'relay'")
+        raise ReportError(f"{where}: column 'method' holds {bad_methods}; expected one of {list(methods())}")
     for col in BOOL_COLUMNS:
         v = runs[col]
         if v.dtype != bool:
@@ -96,7 +107,7 @@ def check_runs(runs: pd.DataFrame, where: str = "runs table") -> pd.DataFrame:
     runs["family"] = runs["family"].astype(str)
     if "setting" not in runs.columns:
         # One setting = one combination of the setting columns (within a family).
-        keys = ["family"] + [c for c in SETTING_COLUMNS if c in runs.columns]
+        keys = ["family"] + [c for c in setting_columns() if c in runs.columns]
         runs["setting"] = runs.groupby(keys, sort=True, dropna=False).ngroup()
     runs["setting"] = pd.to_numeric(runs["setting"], errors="coerce")
     if runs["setting"].isna().any():

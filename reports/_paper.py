@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxik._table import JOINTS6, JOINTS7
+from jaxik.table import JOINTS6, JOINTS7
 
 from ._analysis import fmt_pct, fmt_real
 
@@ -112,97 +112,38 @@ def series(run):
 
 
 # ---------------------------------------------------------------- re-simulation from a sweep
-def settings_from_row(row):
-    """The :class:`jaxik.Settings` of one row of a runs table (its setting columns)."""
-    import jaxik
-
-    arm = jaxik.ArmParams(L1=float(row["L1"]), L2=float(row["L2"]), L3=float(row["L3"]), L4=float(row["L4"]),
-                          q_max=np.array([float(row[f"q{i}_max"]) for i in range(1, 7)]),
-                          q7_max=float(row["q7_max"]))
-    gen = jaxik.GeneratorParams(J_th=float(row["J_th"]), q7_dot=float(row["q7_dot"]), dq7=float(row["dq7"]),
-                                enabled=row["method"] == "relay",
-                                indicators=np.array([bool(row[f"J{i}_on"]) for i in range(1, 7)]))
-    drive = jaxik.DriveParams(omega_max=np.array([float(row[f"omega{i}_max"]) for i in range(1, 7)]),
-                              v7_max=float(row["v7_max"]))
-    metric = jaxik.MetricParams(jump_speed=float(row["jump_speed"]), reversal_band=float(row["reversal_band"]))
-    return arm, gen, drive, metric, float(row["tool_speed"])
-
-
-def sweep_dt(run_dir) -> float:
-    """The sweep's ``dt`` from ``meta.json`` (written by run_sweep.py), else the default."""
-    meta = Path(run_dir) / "meta.json"
+def sweep_meta(run_dir) -> dict:
+    """The sweep's ``dt`` and ``dtype`` from ``meta.json`` (written by ``jaxik.run_sweep``),
+    else the defaults."""
+    out = {"dt": DEFAULT_DT, "dtype": "float32"}
     try:
-        data = json.loads(meta.read_text())
-        for key in ("dt",):
-            if key in data:
-                return float(data[key])
-        if isinstance(data.get("sweep"), dict) and "dt" in data["sweep"]:
-            return float(data["sweep"]["dt"])
-    except (OSError, ValueError, TypeError):
-        pass
-    return DEFAULT_DT
+        data = json.loads((Path(run_dir) / "meta.json").read_text())
+    except (OSError, ValueError):
+        return out
+    if isinstance(data, dict):
+        if isinstance(data.get("dt"), (int, float)) and data["dt"] > 0:
+            out["dt"] = float(data["dt"])
+        if data.get("dtype") in ("float32", "float64"):
+            out["dtype"] = data["dtype"]
+    return out
 
 
-def paper_source():
-    """jaxik's builder of the seed's path: ``jaxik.paper_path`` (or ``paper_path_spec``), else ``None``."""
-    import jaxik
-
-    for name in ("paper_path", "paper_path_spec"):
-        fn = getattr(jaxik, name, None)
-        if fn is not None:
-            return fn
-    try:
-        from jaxik._paper import paper_path_spec
-    except ImportError:
-        return None
-    return paper_path_spec
-
-
-def paper_trajectory(tool_speed: float, dt: float):
-    """The seed's path sampled at ``dt`` to its end, or ``None`` if jaxik has no builder of it."""
-    import jax.numpy as jnp
+def paper_trajectory(tool_speed: float, dt: float, dtype: str = "float32"):
+    """The seed's path sampled at ``dt`` and ``tool_speed`` to its end, in ``dtype``."""
+    import jax
 
     import jaxik
 
-    fn = paper_source()
-    if fn is None:
-        return None
-    try:
-        p = fn()
-    except TypeError:  # a builder that takes the dtype
-        p = fn(jnp.zeros(()).dtype)
-    if isinstance(p, jaxik.Trajectory):
-        return p
-    steps = int(np.ceil(float(p.total_length) / tool_speed / dt)) + 1
-    return jaxik.sample(p, steps, dt, tool_speed)
+    with jax.enable_x64(dtype == "float64"):
+        return jaxik.paper_path(dt=dt, dtype=dtype, speed=tool_speed)
 
 
 def simulate_from_sweep(summ, run_dir):
-    """Fixed and relay runs of the seed's scenario with the sweep's settings for it: the
-    ``paper`` family's seed-setting relay (else its first relay) and its first fixed
-    setting; the family's defaults (the seed's) if it has none of one method.
-    Returns ``((fixed, relay), note)``; the pair is ``None`` when it cannot be built."""
+    """Fixed and relay runs of the seed's scenario with the sweep's ``dt``, dtype and
+    representative settings (:func:`jaxik.sweeps.paper_scenario`, the same as
+    ``jaxik.run_sweep``'s recording). Returns ``(scenario, note)``; the scenario is
+    ``((traj, fixed run, relay run), arm, J_th)``."""
     import jaxik
 
-    from ._analysis import is_seed_setting, matched_fixed
-
-    if paper_source() is None:
-        return None, "jaxik.paper_path() is not available: the seed's scenario is not shown."
-    fam = summ[summ["family"] == "paper"] if "paper" in set(summ["family"]) else summ.iloc[0:0]
-    relay = fam[fam["method"] == "relay"]
-    seed_rows = relay[[is_seed_setting(r) for _, r in relay.iterrows()]] if len(relay) else relay
-    r_row = seed_rows.iloc[0] if len(seed_rows) else (relay.iloc[0] if len(relay) else None)
-    f_row = matched_fixed(fam, r_row) if r_row is not None else None
-    if f_row is None and (fam["method"] == "fixed").any():
-        f_row = fam[fam["method"] == "fixed"].iloc[0]
-    dt = sweep_dt(run_dir)
-    runs = {}
-    for method, row in (("fixed", f_row), ("relay", r_row)):
-        if row is not None:
-            arm, gen, drive, metric, speed = settings_from_row(row)
-        else:
-            arm, gen, drive, metric, speed = (jaxik.ArmParams(), jaxik.GeneratorParams(enabled=method == "relay"),
-                                              jaxik.DriveParams(), jaxik.MetricParams(), 0.3)
-        traj = paper_trajectory(speed, dt)
-        runs[method] = jaxik.simulate(traj, arm, gen, drive, metric)
-    return (runs["fixed"], runs["relay"]), None
+    meta = sweep_meta(run_dir)
+    return jaxik.sweeps.paper_scenario(summ, dt=meta["dt"], dtype=meta["dtype"]), None

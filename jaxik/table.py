@@ -1,0 +1,17 @@
+"""The runs table's vocabulary: setting columns (both directions) and metric columns."""
+
+from ._table import (
+    INDICATORS,
+    JOINTS6,
+    JOINTS7,
+    SETTING_COLUMNS,
+    metrics_columns,
+    setting_columns,
+    settings_columns,
+    settings_frame,
+    settings_from,
+    settings_from_row,
+)
+
+__all__ = ["INDICATORS", "JOINTS6", "JOINTS7", "SETTING_COLUMNS", "metrics_columns", "setting_columns",
+           "settings_columns", "settings_frame", "settings_from", "settings_from_row"]
