@@ -9,7 +9,7 @@ classes at the top level, and namespaces for the rest (``jaxik.paths``,
 names importable from ``jaxik`` are kept for older callers and may move.
 """
 
-from . import methods, paths, schema, stats, sweeps, table
+from . import methods, paths, stats, sweeps, table
 from ._batch import BatchPlan, batch_metrics, iter_batch, run_batch, sample_paths, stack_settings, use_host_devices
 from ._families import Orientation, Paper, SeedLike, Spline
 from ._batch import sample_family
@@ -51,3 +51,13 @@ __all__ = [
     # namespaces
     "paths", "methods", "stats", "table", "sweeps", "schema",
 ]
+
+
+def __getattr__(name):
+    # ``jaxik.schema`` is imported on first use, so that ``python -m jaxik.schema`` (which
+    # writes docs/settings.md) runs it as a fresh module.
+    if name == "schema":
+        import importlib
+
+        return importlib.import_module(".schema", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

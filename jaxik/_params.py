@@ -19,6 +19,7 @@ from ._schema import above, check, closed, param
 from ._validate import concrete
 
 HALF_PI = float(np.pi / 2)
+DEFAULT_METHOD = "relay"  # the method of a setting that names none
 
 
 @jax.tree_util.register_dataclass
@@ -114,14 +115,14 @@ class Settings:
     metric: MetricParams = field(default_factory=MetricParams)
     tool_speed: Float[Array, "*batch"] | float = param(0.3, range=above(0.0), unit="m/s",
                                                        doc="tool speed along the path")
-    method: str | None = param(None, kind="method", static=True, doc="the resolver of q7 (fixed, relay, ...)")
+    method: str | None = param(None, kind="method", static=True, doc="the resolver of q7 (jaxik.methods)")
     params: Any = None
 
     def __post_init__(self):
         check(self)
         if self.method is None:
             en = concrete(self.gen.enabled)
-            object.__setattr__(self, "method", "fixed" if en is not None and not en.any() else "relay")
+            object.__setattr__(self, "method", "fixed" if en is not None and not en.any() else DEFAULT_METHOD)
 
 
 def cast_floats(tree, dtype):

@@ -232,8 +232,16 @@ def check_value(where: str, s: Spec, value):
 
 
 # ---------------------------------------------------------------- docs/settings.md
+def _cell(text: str) -> str:
+    return str(text).replace("|", "\\|")
+
+
 def _default_text(s: Spec) -> str:
     d = s.default_value()
+    if s.kind == "method":
+        from ._params import DEFAULT_METHOD
+
+        return DEFAULT_METHOD
     if s.kind == "indicators":
         return ", ".join(d)
     if isinstance(d, float) and abs(d - np.pi / 2) < 1e-12:
@@ -245,8 +253,13 @@ def _table(rows) -> list[str]:
     lines = ["| key | default | range | unit | meaning |", "|---|---|---|---|---|"]
     for s in rows:
         keys = ", ".join(f"`{k}`" for k in s.sweep_keys())
-        rng = s.range.text() if s.range is not None else ", ".join(map(str, s.choices)) if s.choices else ""
-        lines.append(f"| {keys} | {_default_text(s)} | {rng} | {s.unit} | {s.doc} |")
+        if s.kind == "method":
+            from . import _methods
+
+            rng = ", ".join(_methods.names())
+        else:
+            rng = s.range.text() if s.range is not None else ", ".join(map(str, s.choices))
+        lines.append(f"| {keys} | {_cell(_default_text(s))} | {rng} | {s.unit} | {_cell(s.doc)} |")
     return lines
 
 

@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 
 from ._families import FAMILIES, Orientation, family_from_name
-from ._params import Settings
+from ._params import DEFAULT_METHOD, Settings
 
 
 class SweepError(ValueError):
@@ -313,7 +313,7 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
             raise SweepError(f"{file}: {prefix}: axis given twice among {keys}")
         for combo in itertools.product(*[v for _, v in axes]):
             s = {**base, **fixed, **dict(zip(keys, combo)), "label": label}
-            method = s.get("method", "relay")
+            method = s.get("method", DEFAULT_METHOD)
             for k in s:
                 owner = setting_keys_.get(k, (None, None))[1]
                 if owner is not None and owner != method:
@@ -335,7 +335,7 @@ def load_sweep(path, overrides: dict | None = None) -> Sweep:
 
 def to_settings(s: dict) -> Settings:
     """The :class:`Settings` of one setting dict (keys of :func:`setting_keys`; absent
-    keys keep the declared defaults; no ``method`` means ``"relay"``)."""
+    keys keep the declared defaults)."""
     from ._table import settings_from
 
     return settings_from(s)

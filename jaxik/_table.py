@@ -123,7 +123,7 @@ def settings_from(values, method_params=None) -> Settings:
 
     def value_of(path, spec):
         if spec.kind == "method":
-            return values.get("method", "relay")
+            return values.get("method", dataclasses.MISSING)
         if spec.kind == "indicators":
             if spec.key in values:
                 names = values[spec.key]

@@ -163,15 +163,15 @@ def distributions(runs: pd.DataFrame) -> list[FigureOut]:
                           label=fam if many else "relay")
         ax_b.legend(fontsize=7)
     else:
-        ax_b.text(0.5, 0.5, "no relay runs", ha="center", va="center", transform=ax_b.transAxes)
+        ax_b.text(0.5, 0.5, "no runs with a moving base", ha="center", va="center", transform=ax_b.transAxes)
     ax_b.set_xlabel("base travel Σ|Δq7| (m)")
     ax_b.set_ylabel("runs")
-    ax_b.set_title("Base travel (relay; the fixed base never moves)", fontsize=9)
+    ax_b.set_title("Base travel (the fixed base never moves)", fontsize=9)
     top = max(float(runs["contour_max"].max()), 1e-6)
     bins = np.linspace(0, top, 31)
     for (fam, method), g in groups:
         ax_c.hist(g["contour_max"], bins=bins, histtype="step", linewidth=1.4,
-                  color=COLORS[method] if not many else None,
+                  color=COLORS.get(method) if not many else None,
                   label=f"{fam} {method}" if many else method)
     ax_c.set_yscale("log")
     ax_c.set_ylim(bottom=0.7)

@@ -20,7 +20,7 @@ import pytest
 
 import jaxik
 import reports
-from jaxik._table import metrics_columns, settings_columns
+from jaxik.table import metrics_columns, settings_frame
 from reports import _analysis, _paper
 from reports.__main__ import main as cli_main
 
@@ -77,7 +77,7 @@ def runs(trajectories) -> pd.DataFrame:
     n = len(ids)
     cols = {"trajectory": np.asarray(ids), "family": np.full(n, "planar"), "seed": np.zeros(n, int),
             "setting": np.asarray(sidx)}
-    cols.update(settings_columns(_stack(settings)))
+    cols.update({k: v.to_numpy() for k, v in settings_frame(settings).items()})
     cols.update(metrics_columns(_stack(metrics)))
     return pd.DataFrame(cols)
 
@@ -91,10 +91,7 @@ def sweep_dir(runs, tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def paper_runs(trajectories):
-    if _paper.paper_source() is not None:
-        traj = _paper.paper_trajectory(SPEED, DT)
-    else:  # stand-in: a line across x = 0, where the fixed base's wrist flips
-        traj = trajectories[1]
+    traj = _paper.paper_trajectory(SPEED, DT)
     return (jaxik.simulate(traj, gen=jaxik.GeneratorParams(enabled=False)),
             jaxik.simulate(traj, gen=jaxik.GeneratorParams()))
 
@@ -309,21 +306,31 @@ def test_bad_input_exits_2_with_a_clear_message(runs, tmp_path, capsys):
         reports.build_report(tmp_path / "nowhere")
 
 
-def test_paper_family_is_resimulated_with_the_sweeps_settings(runs, trajectories, tmp_path, monkeypatch):
-    # A stand-in for jaxik.paper_path(): 0.8955 m at 0.3 m/s and dt = 0.01 gives the same
-    # 300 steps as the other runs, so simulate is not compiled again.
-    stand_in = _path(1.2, [-0.45, 0.4], 0.0, [0.44775, 0.44775], [0.0, 0.0])
-    monkeypatch.setattr(jaxik, "paper_path", lambda: stand_in, raising=False)
-    (tmp_path / "meta.json").write_text('{"dt": 0.01}')
+def test_paper_family_is_resimulated_with_the_sweeps_settings(runs, paper_runs, tmp_path):
+    (tmp_path / "meta.json").write_text('{"dt": 0.01, "dtype": "float32"}')
     runs.assign(family="paper").to_parquet(tmp_path / "runs.parquet")
     out = reports.build_report(tmp_path)
     paper = {f["values"]["method"]: f["values"] for f in out["findings"] if f["topic"] == "paper"}
-    # No seed setting in the grid: its first relay setting (J_th 0.8, q7_dot 0.2) and the fixed base.
-    traj = jaxik.sample(stand_in, STEPS, DT, SPEED)
-    for method, gen in (("fixed", jaxik.GeneratorParams(enabled=False)),
-                        ("relay", jaxik.GeneratorParams(J_th=0.8, q7_dot=0.2))):
-        m = jaxik.simulate(traj, gen=gen).metrics
+    # No seed setting in the grid: the best relay setting (jaxik.stats.reference_pair) and the fixed base.
+    summ = out["summary"]
+    _, relay_row = jaxik.stats.reference_pair(summ, "paper")
+    traj = jaxik.paper_path(dt=DT)
+    relay = jaxik.Settings(gen=jaxik.GeneratorParams(J_th=float(relay_row["J_th"]), q7_dot=float(relay_row["q7_dot"])))
+    for method, m in (("fixed", paper_runs[0].metrics), ("relay", jaxik.simulate(traj, relay).metrics)):
         assert paper[method]["base_travel"] == pytest.approx(float(m.base_travel))
         assert len(paper[method]["jumps"]) == int(np.sum(m.jumps))
         assert paper[method]["stop_reason"] == jaxik.STOP_REASONS[int(m.stop_reason)]
     assert (tmp_path / "figures" / "paper_relay.png").is_file()
+
+
+def test_paper_trajectory_follows_the_sweeps_dt_speed_and_dtype():
+    """The old paper_trajectory called paper_path() with no arguments: dt 0.01, 0.3 m/s, float32."""
+    traj = _paper.paper_trajectory(0.2, 0.05, "float64")
+    t, s = np.asarray(traj.t), np.asarray(traj.arc_length)
+    assert t.dtype == np.float64 and np.asarray(traj.r).dtype == np.float64
+    np.testing.assert_allclose(np.diff(t), 0.05, rtol=1e-12)
+    np.testing.assert_allclose(np.diff(s)[:-1], 0.2 * 0.05, rtol=1e-9)  # the last step ends at the path's end
+    total = float(jaxik.paper_path().arc_length[-1])  # the same path to its end
+    assert s[-1] == pytest.approx(total, abs=1e-5) and len(t) == math.ceil(total / 0.01 - 1e-9) + 1
+    meta = _paper.sweep_meta(Path("/nonexistent"))
+    assert meta == {"dt": 0.01, "dtype": "float32"}

@@ -16,7 +16,7 @@ from rerun.chunk import RrdReader
 import jaxik
 from jaxik import rerun_log
 from jaxik._stats import RATES, REALS, summarize
-from jaxik._table import metrics_columns, settings_columns
+from jaxik.table import metrics_columns, settings_frame
 
 FIXED, RELAY = "runs/line/fixed", "runs/line/relay"
 STEPS, DT = 200, 0.02  # 4 s at 0.3 m/s along a 1.2 m line
@@ -39,9 +39,8 @@ def case(tmp_path_factory):
     # A runs table in the product's vocabulary: the two real rows, then four settings of
     # three rows each made from them with different J_th and perturbed metrics.
     metrics = jax.tree.map(lambda *x: np.stack([np.asarray(v) for v in x]), fixed.metrics, relay.metrics)
-    settings = jax.tree.map(lambda *x: np.stack([np.asarray(v) for v in x]),
-                            jaxik.Settings(gen=gen_fixed), jaxik.Settings(gen=gen_relay))
-    base = pd.DataFrame({**metrics_columns(metrics), **settings_columns(settings)})
+    settings = settings_frame([jaxik.Settings(gen=gen_fixed), jaxik.Settings(gen=gen_relay)])
+    base = pd.concat([pd.DataFrame(metrics_columns(metrics)), settings], axis=1)
     rng = np.random.default_rng(0)
     rows = []
     for setting, (src, J_th) in enumerate([(0, 0.9), (1, 0.9), (1, 0.8), (1, 0.95)]):
