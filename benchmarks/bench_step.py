@@ -249,7 +249,7 @@ def _run_numpy(cfg):
     import jax.numpy as jnp
     import numpy as np
 
-    from jaxik._reference import reference_batch
+    from jaxik.testing import reference_batch
 
     B, T = cfg["B"], cfg["T"]
     paths, settings = _batch(jax, B, jnp.float64)
@@ -265,8 +265,8 @@ def _domain_poses(n, seed=1):
     """Configurations of the MODEL.md domain and their poses (float64 NumPy)."""
     import numpy as np
 
-    from jaxik._reference import _rot_x, _rot_y, _rot_z
-    from jaxik._reference import fk as ref_fk
+    from jaxik.testing import _rot_x, _rot_y, _rot_z
+    from jaxik.testing import fk as ref_fk
 
     rng = np.random.default_rng(seed)
     q2 = rng.uniform(-np.pi / 2, np.pi / 2, 2 * n)
@@ -293,7 +293,7 @@ def _run_ik(cfg):
     n = cfg["N"]
     r, a, b, q7 = _domain_poses(n)
     if cfg.get("numpy"):
-        from jaxik._reference import ik as ref_ik
+        from jaxik.testing import ik as ref_ik
 
         best = 1e9
         for _ in range(3):

@@ -1,4 +1,4 @@
-"""The independent NumPy pass (jaxik._reference) against simulate and the batch engine.
+"""The independent NumPy pass (jaxik.testing) against simulate and the batch engine.
 
 Float64 everywhere; counts must be equal, reals within 1e-9. The rows mix planar and
 spline paths (some leaving the fixed base's reach, some with orientation excursions)
@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 import jaxik
-from jaxik._reference import fk as ref_fk
-from jaxik._reference import ik as ref_ik
-from jaxik._reference import reference_batch
+from jaxik.testing import fk as ref_fk
+from jaxik.testing import ik as ref_ik
+from jaxik.testing import reference_batch
 
 T = 400
 DT = 0.01

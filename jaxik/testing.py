@@ -1,4 +1,8 @@
-"""An independent NumPy implementation of the whole batch pass, as a cross-check.
+"""jaxik.testing: an independent NumPy implementation of the whole batch pass, for tests.
+
+Not part of the product's computation: the tests (``tests/test_reference.py``) and the
+step benchmark (the "vectorized NumPy" baseline) compare jaxik against it. It covers the
+``fixed`` and ``relay`` methods.
 
 ``reference_batch(paths, settings, steps, dt)`` computes the same end-of-run metrics as
 the JAX engine (:class:`jaxik.Metrics`, row ``i`` = path ``i`` under setting ``i``), but
@@ -243,7 +247,8 @@ def reference_batch(paths, settings, steps: int, dt: float) -> dict[str, np.ndar
     limit = np.concatenate([_np(arm.q_max, B, (6,)), _np(arm.q7_max, B)[:, None]], 1)  # (B, 7)
     J_th = _np(gen.J_th, B)
     q7_dot, dq7 = _np(gen.q7_dot, B), _np(gen.dq7, B)
-    enabled = _np(gen.enabled, B).astype(bool)
+    # The fixed method is the relay switched off (``gen.enabled`` is the pre-registry switch).
+    enabled = _np(gen.enabled, B).astype(bool) & (getattr(settings, "method", "relay") != "fixed")
     ind_on = _np(gen.indicators, B, (6,)).astype(bool)
     rate = np.concatenate([_np(drive.omega_max, B, (6,)), _np(drive.v7_max, B)[:, None]], 1) * dt
     jump_speed, band = _np(met.jump_speed, B), _np(met.reversal_band, B) * dt
