@@ -373,7 +373,7 @@ def run_batch(
     return pd.concat(parts, ignore_index=True)
 
 
-def sample_paths(family, seed: int, ids, steps: int, dt: float, speed=0.3, dtype=None) -> Trajectory:
+def sample_paths(family, seed: int, ids, steps: int, dt: float, speed=Settings.tool_speed, dtype=None) -> Trajectory:
     """Materialise paths ``ids`` of a batch as a :class:`Trajectory` with a leading batch axis.
 
     ``sample(sample_family(family, seed, ids, dtype), steps, dt, speed)``: the same paths

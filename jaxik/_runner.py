@@ -316,7 +316,8 @@ class SweepResult:
 
 
 def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, overrides: dict | None = None,
-              recording: bool = True, report: bool = True, progress=None, group=None) -> SweepResult:
+              recording: bool = True, report: bool = True, paper: bool = True, progress=None,
+              group=None) -> SweepResult:
     """Run a sweep into an output folder: parts, ``runs.parquet``, summary, report,
     recording and ``meta.json`` (what ``run_sweep.py`` does).
 
@@ -327,6 +328,7 @@ def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, ove
         force: overwrite a previous run's outputs in ``out``.
         overrides: run-level keys replacing the file's (``trajectories``, ``seed``, ``dtype``).
         recording, report: write ``recording.rrd`` / ``report.html`` + ``report.md``.
+        paper: re-simulate the seed's scenario (:func:`paper_scenario`) into both.
         progress: called as ``progress(trajectory_steps_done, total)`` after each chunk.
         group: a multi-process :class:`jaxik._distributed.Group` (from
             ``jaxik._distributed.start``); default: this process alone.
@@ -354,7 +356,7 @@ def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, ove
     group = dist.start() if own_group else group
     try:
         return _run(sweep, out, group, resume=resume, force=force, recording=recording, report=report,
-                    progress=progress)
+                    paper=paper, progress=progress)
     except BaseException as e:
         group.abort(str(e) if not isinstance(e, KeyboardInterrupt) else "interrupted")
         raise
@@ -363,7 +365,7 @@ def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, ove
             group.close()
 
 
-def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, progress) -> SweepResult:
+def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, paper, progress) -> SweepResult:
     import datetime as _dt
 
     t_start = time.perf_counter()
@@ -398,10 +400,14 @@ def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, 
     if report:
         import reports
 
-        rep = reports.build_report(out, summary=summary)
+        # The same call as `python -m reports DIR` (the folder has meta.json: the seed's
+        # scenario is re-simulated), given the summary computed above.
+        rep = reports.build_report(out, summary=summary, simulate_paper=None if paper else False)
     if recording:
-        paper = (rep or {}).get("paper") or paper_scenario(summary, dt=sweep.dt, dtype=sweep.dtype)
-        record(out, sweep, runs, summary, rep.get("findings_md") if rep else None, paper_runs=paper)
+        scenario = None
+        if paper:
+            scenario = (rep or {}).get("paper") or paper_scenario(summary, dt=sweep.dt, dtype=sweep.dtype)
+        record(out, sweep, runs, summary, rep.get("findings_md") if rep else None, paper_runs=scenario)
     wall = time.perf_counter() - t_start
     write_meta(out, sweep, {**environment(), "wall_s": wall, **stats, "rows": len(runs),
                             "completed_at": _dt.datetime.now().isoformat(timespec="seconds")})

@@ -48,7 +48,7 @@ import rerun.blueprint as rrb
 from jaxtyping import Float
 
 from ._generator import STOP_REASONS
-from ._params import ArmParams
+from ._params import ArmParams, GeneratorParams
 from ._schema import INDICATOR_NAMES
 from ._simulate import Run
 from ._stats import RATES, REALS
@@ -173,7 +173,7 @@ def log_run(
     run: Run,
     traj: Trajectory,
     arm: ArmParams | None = None,
-    J_th: float = 0.9,
+    J_th: float = GeneratorParams.J_th,  # the declared default (jaxik._params)
     label: str = "",
 ) -> list[tuple[float, str, str]]:
     """Log one simulated run (:func:`jaxik.simulate`) under ``prefix`` on the ``time`` timeline.
@@ -485,7 +485,7 @@ def _as_run_spec(item) -> dict:
     if missing:
         raise ValueError(f"a trajectory entry needs {', '.join(missing)}; got keys {sorted(spec)}")
     spec.setdefault("arm", None)
-    spec.setdefault("J_th", 0.9)
+    spec.setdefault("J_th", GeneratorParams.J_th)
     spec.setdefault("label", "")
     return spec
 

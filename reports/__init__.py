@@ -1,6 +1,6 @@
 """Robustness reports of a sweep: ``python -m reports DIR`` or :func:`build_report`.
 
-``DIR/runs.parquet`` (one row per (trajectory, setting), columns of :mod:`jaxik._table`)
+``DIR/runs.parquet`` (one row per (trajectory, setting), columns of :mod:`jaxik.table`)
 becomes ``DIR/report.html`` (self-contained) and ``DIR/report.md`` with ``DIR/figures/*.png``.
 """
 

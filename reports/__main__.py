@@ -17,7 +17,7 @@ def main(argv=None) -> int:
     paper = parser.add_mutually_exclusive_group()
     paper.add_argument("--paper", dest="paper", action="store_true", default=None,
                        help="re-simulate the seed's scenario (figs. 6 and 8) even if the sweep lacks the "
-                            "'paper' family (default: only when it has it)")
+                            "'paper' family (default: when it has it or DIR holds a sweep's meta.json)")
     paper.add_argument("--no-paper", dest="paper", action="store_false",
                        help="never re-simulate the seed's scenario")
     parser.add_argument("--robust-level", type=float, default=0.9, metavar="P",

@@ -2,7 +2,7 @@
 comparisons and the findings, all computed from the runs table.
 
 Every rate is ``k/n`` over the runs of one (family, setting) with its 95 % Wilson
-interval (:func:`jaxik._stats.summarize`); a difference of two rates carries Newcombe's
+interval (:func:`jaxik.stats.summarize`); a difference of two rates carries Newcombe's
 hybrid score interval built from the two Wilson intervals (Newcombe 1998, method 10).
 The fixed base and the relay run on the same trajectories, so treating them as
 independent samples makes the difference interval conservative, never too narrow.

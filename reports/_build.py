@@ -66,7 +66,8 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
             (``jaxik.paper_path()``), or a ``{"fixed", "relay"}`` mapping; shown as the
             seed's figs. 6 and 8.
         simulate_paper: without ``paper_runs``, re-simulate the seed's scenario with
-            :func:`jaxik.simulate` (``None``: only if the sweep includes the ``paper`` family).
+            :func:`jaxik.simulate` (``None``: if the folder is a sweep's (``meta.json``) or
+            the sweep includes the ``paper`` family).
         robust_level: a setting is called robust when the lower 95 % bound of its
             clean-completion rate reaches this level.
         runs: the runs table itself, instead of reading ``runs.parquet`` (the report is
@@ -106,7 +107,10 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
 
     scenario = None
     if pair is None:
-        want = ("paper" in set(runs["family"])) if simulate_paper is None else simulate_paper
+        # A sweep folder (meta.json, written by jaxik.run_sweep) or the paper family: the
+        # same rule whoever builds the report, so run_sweep and `python -m reports` agree.
+        auto = "paper" in set(runs["family"]) or (out_dir / "meta.json").is_file()
+        want = auto if simulate_paper is None else simulate_paper
         if want:
             try:
                 scenario, note = _paper.simulate_from_sweep(summ, out_dir)

@@ -11,7 +11,7 @@ import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from jaxik._stats import wilson
+from jaxik.stats import wilson
 
 from ._analysis import RATE_NAMES, RATE_TITLES, fmt_param, matched_fixed, reference_settings
 

@@ -1,9 +1,9 @@
 """Reading and checking a runs table (``runs.parquet``, one row per (trajectory, setting)).
 
-The columns are the contract of :mod:`jaxik._table` plus the identifiers written by the
+The columns are the contract of :mod:`jaxik.table` plus the identifiers written by the
 batch engine (``family``, ``setting``, ``trajectory``, ``seed``). Only the columns the
 report uses are required; the identifiers are derived when absent so that any table
-built from :func:`jaxik._table.settings_columns` and :func:`jaxik._table.metrics_columns`
+built from :func:`jaxik.table.settings_columns` and :func:`jaxik.table.metrics_columns`
 can be reported on.
 """
 
@@ -77,7 +77,7 @@ def check_runs(runs: pd.DataFrame, where: str = "runs table") -> pd.DataFrame:
     missing = [c for c in REQUIRED if c not in runs.columns]
     if missing:
         shown = ", ".join(missing[:12]) + (f" and {len(missing) - 12} more" if len(missing) > 12 else "")
-        raise ReportError(f"{where}: missing column(s) {shown} (see jaxik/_table.py for the runs-table columns)")
+        raise ReportError(f"{where}: missing column(s) {shown} (see jaxik.table for the runs-table columns)")
     runs = runs.copy()
     bad_methods = sorted(set(runs["method"].astype(str)) - set(methods()))
     if bad_methods:

@@ -122,7 +122,7 @@ def test_a_registered_method_runs_through_run_sweep(drift_method, tmp_path):
     with pytest.raises(SweepError, match=r"drift\[1\] = 2.0: out of range, must lie in \[-1.0, 1.0\]"):
         parse_sweep("method = 'drift'\n[grid]\ndrift = [0.1, 2.0]\n", "s.toml")
     sweep = parse_sweep(SWEEP, "drift.toml")
-    res = jaxik.run_sweep(sweep, tmp_path / "out", recording=False)
+    res = jaxik.run_sweep(sweep, tmp_path / "out", recording=False, paper=False)
     runs = pd.read_parquet(tmp_path / "out" / "runs.parquet")
     assert len(runs) == 9 and list(runs.groupby("setting").method.first()) == ["fixed", "drift", "drift"]
     fixed, drift = runs[runs.method == "fixed"], runs[runs.method == "drift"]
@@ -136,3 +136,8 @@ def test_a_registered_method_runs_through_run_sweep(drift_method, tmp_path):
     assert set(res.summary.method) == {"fixed", "drift"}
     md = (tmp_path / "out" / "report.md").read_text()
     assert "drift drift=-0.5" in md and "drift drift=0.25" in md
+    # `python -m reports DIR` rebuilds the same report from the folder (its own summary).
+    import reports
+
+    again = reports.build_report(tmp_path / "out", simulate_paper=False)
+    assert again["md"].read_text() == md
