@@ -66,8 +66,10 @@ def box(tmp_path_factory):
     other = root / "other.toml"
     other.write_text(TINY.replace("seed = 3", "seed = 4"))
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_PLATFORMS")}
+    # Heartbeat 8 s: after process 1 is killed, process 0 must still finish its share,
+    # which compiles one kernel per method (fixed, relay) on a loaded 2-core machine.
     env.update(JAXIK_CACHE=str(tmp_path_factory.getbasetemp() / "xla-cache"), JAX_NUM_CPU_DEVICES="1",
-               PYTHONUNBUFFERED="1", JAXIK_HEARTBEAT_S="3")
+               PYTHONUNBUFFERED="1", JAXIK_HEARTBEAT_S="8")
     box = {"root": root, "sweep": sweep, "other": other, "env": env}
     single = root / "single"
     r = cli(box, "--out", single)
