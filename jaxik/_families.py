@@ -14,7 +14,6 @@ from dataclasses import dataclass, field, fields
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ._paths import Excursion, Path, constant_orientation, planar_path, spline_path
 from ._schema import above, check_value, closed, param, specs

@@ -123,6 +123,17 @@ class Settings:
         if self.method is None:
             en = concrete(self.gen.enabled)
             object.__setattr__(self, "method", "fixed" if en is not None and not en.any() else DEFAULT_METHOD)
+        from . import _methods  # the registry imports this module
+
+        m = _methods.get(self.method)  # ValueError naming an unknown method
+        if m.params is None:
+            if self.params is not None:
+                raise ValueError(f"Settings.params: method {self.method!r} has no parameters, got {self.params!r}")
+        elif self.params is None:
+            object.__setattr__(self, "params", m.params())  # the method's declared defaults
+        elif not isinstance(self.params, m.params):
+            raise ValueError(f"Settings.params must be a {m.params.__name__} for method {self.method!r}, "
+                             f"got {type(self.params).__name__}")
 
 
 def cast_floats(tree, dtype):

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from jaxik.stats import best_setting, is_seed_setting, matched_fixed, summarize, wilson
+from jaxik.stats import best_setting, matched_fixed, summarize, wilson
 from jaxik.stats import representatives as reference_settings
 from jaxik.table import INDICATORS, JOINTS6, JOINTS7, setting_columns
 

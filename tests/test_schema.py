@@ -141,3 +141,4 @@ def test_a_registered_method_runs_through_run_sweep(drift_method, tmp_path):
 
     again = reports.build_report(tmp_path / "out", simulate_paper=False)
     assert again["md"].read_text() == md
+
