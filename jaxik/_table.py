@@ -64,6 +64,21 @@ def setting_columns() -> list[str]:
     return out
 
 
+def column_label(column: str) -> str:
+    """The label of a setting column in reports and recordings: ``key (unit)`` from its
+    declaration (``q7_dot (m/s)``); other columns are their own label."""
+    from . import _methods
+    from ._schema import label
+
+    found = [s for _, s in _settings_specs()]
+    for m in _methods.registered():
+        found += specs(m.params) if m.params is not None else []
+    for spec in found:
+        if column in spec.columns():
+            return label(spec)
+    return column
+
+
 def _get(obj, path):
     for p in path:
         obj = getattr(obj, p)

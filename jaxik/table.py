@@ -5,6 +5,7 @@ from ._table import (
     JOINTS6,
     JOINTS7,
     SETTING_COLUMNS,
+    column_label,
     metrics_columns,
     setting_columns,
     settings_columns,
@@ -13,5 +14,5 @@ from ._table import (
     settings_from_row,
 )
 
-__all__ = ["INDICATORS", "JOINTS6", "JOINTS7", "SETTING_COLUMNS", "metrics_columns", "setting_columns",
+__all__ = ["INDICATORS", "JOINTS6", "JOINTS7", "SETTING_COLUMNS", "column_label", "metrics_columns", "setting_columns",
            "settings_columns", "settings_frame", "settings_from", "settings_from_row"]

@@ -12,6 +12,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from jaxik.stats import wilson
+from jaxik.table import column_label
 
 from ._analysis import RATE_NAMES, RATE_TITLES, fmt_param, matched_fixed, reference_settings
 
@@ -92,8 +93,8 @@ def heatmaps(summ: pd.DataFrame) -> tuple[list[FigureOut], list[str]]:
                         color="white" if grid[i, k] < 0.6 else "black")
             ax.set_xticks(range(len(vs)), [fmt_param(v) for v in vs])
             ax.set_yticks(range(len(js)), [fmt_param(j) for j in js])
-            ax.set_xlabel("q̇7* (m/s)")
-            ax.set_ylabel("J_th")
+            ax.set_xlabel(column_label("q7_dot"))
+            ax.set_ylabel(column_label("J_th"))
             ax.set_title(title, fontsize=9)
         for ax in axes[len(facets):]:
             ax.set_visible(False)
@@ -154,13 +155,13 @@ def distributions(runs: pd.DataFrame) -> list[FigureOut]:
     ax_b, ax_c = fig.subplots(1, 2)
     groups = list(runs.groupby(["family", "method"], sort=True))
     many = runs["family"].nunique() > 1
-    relay = runs[runs["method"] == "relay"]
-    if len(relay):
-        bins = np.linspace(0, max(float(relay["base_travel"].max()), 1e-6), 31)
+    moving = runs[runs["method"] != "fixed"]
+    if len(moving):
+        bins = np.linspace(0, max(float(moving["base_travel"].max()), 1e-6), 31)
         for (fam, method), g in groups:
-            if method == "relay":
+            if method != "fixed":
                 ax_b.hist(g["base_travel"], bins=bins, histtype="step", linewidth=1.4,
-                          label=fam if many else "relay")
+                          label=f"{fam} {method}" if many else method)
         ax_b.legend(fontsize=7)
     else:
         ax_b.text(0.5, 0.5, "no runs with a moving base", ha="center", va="center", transform=ax_b.transAxes)
