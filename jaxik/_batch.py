@@ -158,8 +158,10 @@ _pair_metrics_jit = jax.jit(_pair_metrics, static_argnums=(2, 3, 4))
 
 
 @functools.lru_cache(maxsize=64)
-def _chunk_runner(family, method: str, steps: int, dt: float, dtype_name: str, unroll: int, devices: tuple):
-    """A jitted function of (trajectory ids, setting indices, settings table, seed) for one method."""
+def _chunk_runner(family, method: _methods.Method, steps: int, dt: float, dtype_name: str, unroll: int,
+                  devices: tuple):
+    """A jitted function of (trajectory ids, setting indices, settings table, seed) for one
+    method (keyed by the registry entry itself, so a re-registered name compiles anew)."""
     dtype = jnp.dtype(dtype_name)
     mesh = jax.sharding.Mesh(np.asarray(devices), ("rows",))
 
@@ -256,7 +258,8 @@ def run_chunk(
         mine = np.flatnonzero(local[setting] >= 0)
         if mine.size == 0:
             continue
-        runner, rows_sharding, n_dev = _chunk_runner(family, g.method, steps, float(dt), dtype_name, unroll, devices)
+        runner, rows_sharding, n_dev = _chunk_runner(family, _methods.get(g.method), steps, float(dt), dtype_name,
+                                                     unroll, devices)
         # Pad every chunk to the same multiple of the devices: one compiled shape per
         # method, and rows that compute identically whatever chunk or device they fall on.
         size = math.ceil(plan.chunk_size / n_dev) * n_dev
