@@ -96,7 +96,7 @@ def _pair_metrics(paths: Path, settings: Settings, steps: int, dt, unroll: int) 
     carry, _ = jax.lax.scan(body, carry0, jnp.arange(steps, dtype=jnp.int32), unroll=unroll)
     t_end = jnp.asarray(steps - 1, dtype) * dt
     s_end = jax.vmap(lambda p, v: arc_length_at(p, t_end, v))(paths, settings.tool_speed)
-    return jax.vmap(lambda c, se: _step.finish(c, se, t_end, dt))(carry, s_end)
+    return jax.vmap(lambda c, se, st: _step.finish(c, se, t_end, dt, st))(carry, s_end, settings)
 
 
 def batch_metrics(paths: Path, settings: Settings, steps: int, dt, unroll: int = DEFAULT_UNROLL) -> Metrics:

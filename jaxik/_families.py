@@ -16,6 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._kinematics import ik
+from ._params import ArmParams
 from ._paths import Excursion, Path, constant_orientation, planar_path, spline_path
 
 Range = tuple[float, float]
@@ -43,6 +45,41 @@ def _scale(u, rng: Range):
 def _draw(key, shape, dtype):
     # Always float32 draws, cast after: path i is the same path in float32 and float64.
     return jax.random.uniform(key, shape, jnp.float32).astype(dtype)
+
+
+# Paths start clean: the first pose is reachable with the base at q7 = 0 and inside every
+# joint limit of the seed's arm by START_MARGIN (rad), with the elbow bent by at least
+# START_MARGIN (not at full stretch) and |q5| >= START_MARGIN (not at the third singular
+# position, where q4 and q6 are a 0/0 ratio and a rounding flips them). A start that fails is redrawn from the next of
+# START_TRIES candidates drawn in the same PRNG call (rejection sampling, deterministic
+# per path); if all fail, the least bad candidate is kept. With the default boxes 58 %
+# (seed_like) and 44 % (spline) of uniform candidates are clean (q3, q4, q6 near their
+# limits fail the rest), so all 32 fail with probability below 1e-8.
+START_MARGIN = 0.1
+START_TRIES = 32
+
+
+def _start_score(r, a, b):
+    """How far a start pose is from clean: <= 1 is clean, +inf is out of reach."""
+    arm = ArmParams()
+    q, ok = ik(r, a, b, jnp.zeros((), r.dtype), arm)
+    room = jnp.asarray(arm.q_max, r.dtype) - START_MARGIN
+    # q3 <= -margin and |q5| >= margin, scaled so that 1 is the border as for the limits.
+    bent = (q[2] + np.pi / 2) / (np.pi / 2 - START_MARGIN)
+    off_singular = (np.pi / 2 - jnp.abs(q[4])) / (np.pi / 2 - START_MARGIN)
+    score = jnp.maximum(jnp.max(jnp.abs(q) / room), jnp.maximum(bent, off_singular))
+    return jnp.where(ok & jnp.isfinite(score), score, jnp.inf)
+
+
+def _pick_start(points, dtype):
+    """The first clean candidate start of ``points`` (shape ``(START_TRIES, 3)``, ``(x, y, z)``),
+    else the least bad; the orientation at ``s = 0`` is always ``a0, b0`` (an excursion's
+    turn is ``sin²`` of its progress, zero at its start, and starts at ``s >= 0``)."""
+    ori = constant_orientation(dtype)
+    score = jax.vmap(lambda r: _start_score(r, ori.a0, ori.b0))(points)
+    clean = score <= 1
+    i = jnp.where(jnp.any(clean), jnp.argmax(clean), jnp.argmin(score))
+    return points[i]
 
 
 @dataclass(frozen=True)
@@ -115,7 +152,8 @@ class SeedLike:
     def sample(self, key, dtype) -> Path:
         n = int(self.segments)
         n_lines = (n + 1) // 2
-        u = _draw(key, (4 + 2 * n + n_lines + Orientation.n_draws,), dtype)
+        n_u = 4 + 2 * n + n_lines + Orientation.n_draws
+        u = _draw(key, (n_u + 3 * (START_TRIES - 1),), dtype)
         total = _scale(u[0], self.length)
         w = 0.5 + u[4:4 + n]
         lengths = total * w / jnp.sum(w)
@@ -127,8 +165,10 @@ class SeedLike:
         after = headings[jnp.clip(j // 2 + 1, 0, n_lines - 1)]
         turn = (after - before) + jnp.where(loops, jnp.where(after >= before, 2.0, -2.0) * jnp.pi, 0.0)
         curv = jnp.where(is_arc, turn / lengths, 0.0)
-        start = jnp.stack([_scale(u[1], self.x0), _scale(u[2], self.z0)])
-        geometry = planar_path(_scale(u[3], self.y0), start, headings[0], lengths, curv)
+        cand = jnp.concatenate([u[1:4][None], u[n_u:].reshape(START_TRIES - 1, 3)])
+        x0, z0, y0 = _scale(cand[:, 0], self.x0), _scale(cand[:, 1], self.z0), _scale(cand[:, 2], self.y0)
+        x0, y0, z0 = _pick_start(jnp.stack([x0, y0, z0], 1), dtype)
+        geometry = planar_path(y0, jnp.stack([x0, z0]), headings[0], lengths, curv)
         return Path(geometry=geometry, orientation=self.orientation.sample(u[4 + 2 * n + n_lines:], total, dtype))
 
 
@@ -156,11 +196,15 @@ class Spline:
 
     def sample(self, key, dtype) -> Path:
         k = int(self.waypoints)
-        u = _draw(key, (3 * k + Orientation.n_draws,), dtype)
+        n_u = 3 * k + Orientation.n_draws
+        u = _draw(key, (n_u + 3 * (START_TRIES - 1),), dtype)
+        lo0 = jnp.asarray([self.start_x[0], self.y[0], self.z[0]], dtype)
+        hi0 = jnp.asarray([self.start_x[1], self.y[1], self.z[1]], dtype)
+        cand = jnp.concatenate([u[0:3][None], u[n_u:].reshape(START_TRIES - 1, 3)])
         lo = jnp.asarray([self.x[0], self.y[0], self.z[0]], dtype)
         hi = jnp.asarray([self.x[1], self.y[1], self.z[1]], dtype)
         wp = lo + (hi - lo) * u[: 3 * k].reshape(k, 3)
-        wp = wp.at[0, 0].set(_scale(u[0], self.start_x))
+        wp = wp.at[0].set(_pick_start(lo0 + (hi0 - lo0) * cand, dtype))
         geometry = spline_path(wp)
         return Path(geometry=geometry, orientation=self.orientation.sample(u[3 * k:], geometry.total_length, dtype))
 

@@ -16,7 +16,21 @@ Definitions (per joint i; Δ is between consecutive emitted steps):
   limiter ``q_act += clip(q* − q_act, ±ω_max·dt)`` (the base at ``v7_max``), starting
   on the first program; the error is ``|FK(q_act, q7_act) − r*|`` (max and RMS) and the
   angle between the drawn and desired approach vectors ``a`` (max);
-- clean: completed, no jump and no limit violation.
+- path time: the time of the first step at which the tool is at the end of its path
+  (``s`` stops growing: the sampled ``L/v``); the run's last step if the path is longer
+  than the run. Rates per second divide by the *rate time* ``min(path time, stop time)``
+  (at least ``dt``): the time over which the run issued programs along its path, so a
+  run that stopped early is not credited with the seconds it never ran;
+- reversal rate: reversals of joint i per second of rate time;
+- base: max ``|Δq7|/dt``; switches between moving and hovering (``direction != 0``
+  changes between consecutive emitted steps) and switches per second of rate time.
+
+Success levels, each the previous one and more (docs/method.md, "Success levels"):
+- completed: no stop;
+- clean: completed, no jump and no limit violation;
+- smooth: clean, and every joint's reversal rate ``<= max_reversal_rate``;
+- drivable: smooth, every program speed within its drive (``|Δq_i|/dt <= ω_i,max``,
+  ``|Δq7|/dt <= v7_max`` at every step) and ``contour_max <= contour_tol``.
 """
 
 from __future__ import annotations
@@ -57,6 +71,11 @@ class MetricState(NamedTuple):
     contour_max: Float[Array, ""]
     contour_sq_sum: Float[Array, ""]
     orientation_max: Float[Array, ""]
+    s_prev: Float[Array, ""]
+    path_time: Float[Array, ""]
+    max_q7dot: Float[Array, ""]
+    base_switches: Int[Array, ""]
+    prev_moving: Bool[Array, ""]
 
 
 class StepSample(NamedTuple):
@@ -77,6 +96,8 @@ class Metrics(NamedTuple):
 
     completed: Bool[Array, ""]
     clean: Bool[Array, ""]
+    smooth: Bool[Array, ""]
+    drivable: Bool[Array, ""]
     stop_reason: Int[Array, ""]
     stop_step: Int[Array, ""]  # -1 if the run completed
     stop_time: Float[Array, ""]  # time of the stop step; the last step's time if completed
@@ -97,6 +118,11 @@ class Metrics(NamedTuple):
     contour_max: Float[Array, ""]
     contour_rms: Float[Array, ""]
     orientation_max: Float[Array, ""]
+    path_time: Float[Array, ""]  # when the tool reaches the end of its path (s stops growing)
+    reversal_rate: Float[Array, "6"]  # reversals per second of min(path_time, stop_time)
+    max_q7dot: Float[Array, ""]
+    base_switches: Int[Array, ""]  # moving <-> hovering transitions
+    base_switch_rate: Float[Array, ""]  # per second of min(path_time, stop_time)
 
 
 def init(dtype=jnp.float32) -> MetricState:
@@ -110,6 +136,8 @@ def init(dtype=jnp.float32) -> MetricState:
         base_travel=f(), base_moving_steps=i(), base_direction_changes=i(),
         base_last_dir=i(), max_abs_q7=f(), q_act=f(7), contour_max=f(),
         contour_sq_sum=f(), orientation_max=f(),
+        s_prev=jnp.full((), -jnp.inf, dtype), path_time=f(), max_q7dot=f(), base_switches=i(),
+        prev_moving=jnp.zeros((), bool),
     )
 
 
@@ -167,6 +195,13 @@ def update(
         (bdir != 0) & (state.base_last_dir != 0) & (bdir != state.base_last_dir)
     )
     base_last_dir = jnp.where(bdir != 0, bdir, state.base_last_dir)
+    max_q7dot = jnp.where(has_prev, jnp.maximum(state.max_q7dot, speed[6]), state.max_q7dot)
+    moving = out.direction != 0
+    base_switches = state.base_switches + (has_prev & (moving != state.prev_moving))
+    # The path's own time: the last step whose arc length grew (s = min(v·t, L) is flat
+    # after the end), whether or not the run still emits.
+    s = jnp.asarray(s, dtype)
+    path_time = jnp.where(s > state.s_prev, jnp.asarray(t, dtype), state.path_time)
 
     # Drives: start on the first program, then rate-limited towards each new one.
     lim = jnp.concatenate([drive.omega_max, jnp.asarray(drive.v7_max, dtype)[None]]) * dt
@@ -199,6 +234,8 @@ def update(
         contour_max=jnp.maximum(state.contour_max, err),
         contour_sq_sum=state.contour_sq_sum + err * err,
         orientation_max=jnp.maximum(state.orientation_max, ori),
+        s_prev=jnp.maximum(state.s_prev, s), path_time=path_time, max_q7dot=max_q7dot,
+        base_switches=base_switches, prev_moving=jnp.where(e, moving, state.prev_moving),
     )
     return new, StepSample(
         q_act=q_act, r_act=r_act, contour_error=err, orientation_error=ori,
@@ -206,18 +243,32 @@ def update(
     )
 
 
-def finalize(state: MetricState, s_end: Float[Array, ""], t_end: Float[Array, ""], dt) -> Metrics:
-    """The summary of a run whose last step is at time ``t_end`` and arc length ``s_end``."""
+def finalize(
+    state: MetricState, s_end: Float[Array, ""], t_end: Float[Array, ""], dt,
+    drive: DriveParams, metric: MetricParams,
+) -> Metrics:
+    """The summary of a run whose last step is at time ``t_end`` and arc length ``s_end``.
+
+    ``drive`` and ``metric`` are the setting's drive limits and thresholds: the smooth and
+    drivable levels are judged against them."""
     dtype = state.contour_max.dtype
+    drive, metric = (cast_floats(x, dtype) for x in (drive, metric))
     dt = jnp.asarray(dt, dtype)
     n = jnp.maximum(state.n_emitted, 1).astype(dtype)
     completed = state.stop_reason == STOP_NONE
     progress = jnp.where(s_end > 0, state.s_done / jnp.where(s_end > 0, s_end, 1), 1.0)
     progress = jnp.where(state.n_emitted > 0, jnp.clip(progress, 0, 1), 0.0).astype(dtype)
     stop_time = jnp.where(completed, jnp.asarray(t_end, dtype), state.stop_time)
+    rate_time = jnp.maximum(jnp.minimum(state.path_time, stop_time), dt)
+    reversal_rate = state.reversals.astype(dtype) / rate_time
     clean = completed & (jnp.sum(state.jumps) == 0) & (jnp.sum(state.limit_steps) == 0)
+    smooth = clean & jnp.all(reversal_rate <= metric.max_reversal_rate)
+    drivable = (
+        smooth & jnp.all(state.max_qdot <= drive.omega_max) & (state.max_q7dot <= drive.v7_max)
+        & (state.contour_max <= metric.contour_tol)
+    )
     return Metrics(
-        completed=completed, clean=clean, stop_reason=state.stop_reason,
+        completed=completed, clean=clean, smooth=smooth, drivable=drivable, stop_reason=state.stop_reason,
         stop_step=state.stop_step, stop_time=stop_time, progress=progress,
         n_emitted=state.n_emitted, jumps=state.jumps, reversals=state.reversals,
         max_qdot=state.max_qdot, limit_steps=state.limit_steps,
@@ -230,4 +281,6 @@ def finalize(state: MetricState, s_end: Float[Array, ""], t_end: Float[Array, ""
         contour_max=state.contour_max,
         contour_rms=jnp.sqrt(state.contour_sq_sum / n),
         orientation_max=state.orientation_max,
+        path_time=state.path_time, reversal_rate=reversal_rate, max_q7dot=state.max_q7dot,
+        base_switches=state.base_switches, base_switch_rate=state.base_switches.astype(dtype) / rate_time,
     )

@@ -112,14 +112,22 @@ class MetricParams:
             discontinuities of the program count.
         reversal_band: a dead band on ``|Δq_i|/dt``, rad/s; steps slower than it do not
             change the remembered direction of motion (so rounding noise is no reversal).
+        max_reversal_rate: the "smooth" level's bound on every joint's velocity
+            reversals per second of the run's own path time, 1/s.
+        contour_tol: the "drivable" level's bound on the contour error under the
+            rate-limited drives, m.
     """
 
     jump_speed: Float[Array, "*batch"] | float = 10.0
     reversal_band: Float[Array, "*batch"] | float = 0.01
+    max_reversal_rate: Float[Array, "*batch"] | float = 1.0
+    contour_tol: Float[Array, "*batch"] | float = 0.005
 
     def __post_init__(self):
         check_range("MetricParams.jump_speed", self.jump_speed, lo=0.0, lo_open=True)
         check_range("MetricParams.reversal_band", self.reversal_band, lo=0.0)
+        check_range("MetricParams.max_reversal_rate", self.max_reversal_rate, lo=0.0)
+        check_range("MetricParams.contour_tol", self.contour_tol, lo=0.0)
 
 
 @jax.tree_util.register_dataclass

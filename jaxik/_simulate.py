@@ -74,7 +74,7 @@ def _simulate(traj: Trajectory, settings: Settings, q7_0) -> Run:
     # q7 after a stop holds its last emitted value.
     last_k = jnp.maximum(carry.metrics.n_emitted - 1, 0)
     q7_hist = jnp.where(out.stopped & ~out.emitted, out.q7[last_k], out.q7)
-    metrics = _step.finish(carry, s_all[-1], traj.t[-1], dt)
+    metrics = _step.finish(carry, s_all[-1], traj.t[-1], dt, settings)
     return Run(
         t=traj.t, q=q_hist, q7=q7_hist, J=out.J, J_total=out.J_total, J_plus=out.J_plus,
         J_minus=out.J_minus, direction=out.direction, reachable=out.reachable,

@@ -36,5 +36,5 @@ def step(carry: Carry, pose: Pose, s, t, k, settings: Settings, dt):
     return Carry(gen=gen_state, metrics=m_state), out, sample
 
 
-def finish(carry: Carry, s_end, t_end, dt) -> metrics.Metrics:
-    return metrics.finalize(carry.metrics, jnp.asarray(s_end), jnp.asarray(t_end), dt)
+def finish(carry: Carry, s_end, t_end, dt, settings: Settings) -> metrics.Metrics:
+    return metrics.finalize(carry.metrics, jnp.asarray(s_end), jnp.asarray(t_end), dt, settings.drive, settings.metric)

@@ -75,6 +75,8 @@ SETTING_KEYS: dict[str, tuple] = {
     "v7_max": ("float", 0.0, None, True),
     "jump_speed": ("float", 0.0, None, True),
     "reversal_band": ("float", 0.0, None, False),
+    "max_reversal_rate": ("float", 0.0, None, False),
+    "contour_tol": ("float", 0.0, None, False),
     "indicators": ("indicators",),
 }
 RUN_KEYS = {
@@ -350,5 +352,6 @@ def to_settings(s: dict) -> Settings:
                           enabled=s.get("method", "relay") == "relay",
                           indicators=np.array([n in ind for n in INDICATOR_NAMES]))
     drive = DriveParams(omega_max=omega, v7_max=s.get("v7_max", 0.5))
-    metric = MetricParams(jump_speed=s.get("jump_speed", 10.0), reversal_band=s.get("reversal_band", 0.01))
+    metric = MetricParams(**{k: s[k] for k in ("jump_speed", "reversal_band", "max_reversal_rate", "contour_tol")
+                             if k in s})
     return Settings(arm=arm, gen=gen, drive=drive, metric=metric, tool_speed=s.get("tool_speed", 0.3))

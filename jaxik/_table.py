@@ -5,16 +5,17 @@ recordings and tests read them.
 Setting columns: ``method`` ("fixed" or "relay"), ``J_th``, ``q7_dot``, ``dq7``,
 ``tool_speed``, ``L1``..``L4``, ``q1_max``..``q6_max``, ``q7_max``,
 ``omega1_max``..``omega6_max``, ``v7_max``, ``jump_speed``, ``reversal_band``,
-``J1_on``..``J6_on``.
+``max_reversal_rate``, ``contour_tol``, ``J1_on``..``J6_on``.
 
-Metric columns: ``completed``, ``clean``, ``stop_reason`` ("none", "dead end",
+Metric columns: ``completed``, ``clean``, ``smooth``, ``drivable``, ``stop_reason`` ("none", "dead end",
 "unreachable"), ``dead_end``, ``unreachable``, ``stop_step``, ``stop_time``, ``progress``,
 ``n_emitted``, ``jumps`` (total) and ``jumps_q1``..``jumps_q6``, ``has_jump``,
 ``reversals_q1``..``q6``, ``max_qdot_q1``..``q6``, ``limit_steps_q1``..``q7``,
 ``violation_steps`` (total), ``has_violation``, ``limit_entries_q1``..``q7``,
 ``max_limit_ratio_q1``..``q7``, ``time_above_J1``..``J6``, ``max_J1``..``J6``,
 ``base_travel``, ``base_moving_fraction``, ``base_direction_changes``, ``max_abs_q7``,
-``contour_max``, ``contour_rms``, ``orientation_max``.
+``contour_max``, ``contour_rms``, ``orientation_max``, ``path_time``,
+``reversal_rate_q1``..``q6``, ``max_q7dot``, ``base_switches``, ``base_switch_rate``.
 """
 
 from __future__ import annotations
@@ -33,12 +34,12 @@ SETTING_COLUMNS = (
     ["method", "J_th", "q7_dot", "dq7", "tool_speed", "L1", "L2", "L3", "L4"]
     + [f"q{i}_max" for i in range(1, 8)]
     + [f"omega{i}_max" for i in range(1, 7)]
-    + ["v7_max", "jump_speed", "reversal_band"]
+    + ["v7_max", "jump_speed", "reversal_band", "max_reversal_rate", "contour_tol"]
     + [f"{j}_on" for j in INDICATORS]
 )
 
 _PER_JOINT = {
-    "jumps": JOINTS6, "reversals": JOINTS6, "max_qdot": JOINTS6,
+    "jumps": JOINTS6, "reversals": JOINTS6, "reversal_rate": JOINTS6, "max_qdot": JOINTS6,
     "limit_steps": JOINTS7, "limit_entries": JOINTS7, "max_limit_ratio": JOINTS7,
 }
 _PER_INDICATOR = {"time_above": INDICATORS, "max_J": INDICATORS}
@@ -63,6 +64,8 @@ def settings_columns(settings: Settings) -> dict[str, np.ndarray]:
     cols["v7_max"] = a(s.drive.v7_max)
     cols["jump_speed"] = a(s.metric.jump_speed)
     cols["reversal_band"] = a(s.metric.reversal_band)
+    cols["max_reversal_rate"] = a(s.metric.max_reversal_rate)
+    cols["contour_tol"] = a(s.metric.contour_tol)
     for i, j in enumerate(INDICATORS):
         cols[f"{j}_on"] = a(s.gen.indicators)[..., i]
     return {k: np.broadcast_to(v, (n,)).copy() for k, v in cols.items()}
