@@ -30,7 +30,8 @@ Success levels, each the previous one and more (docs/method.md, "Success levels"
 - clean: completed, no jump and no limit violation;
 - smooth: clean, and every joint's reversal rate ``<= max_reversal_rate``;
 - drivable: smooth, every program speed within its drive (``|Δq_i|/dt <= ω_i,max``,
-  ``|Δq7|/dt <= v7_max`` at every step) and ``contour_max <= contour_tol``.
+  ``|Δq7|/dt <= v7_max`` at every step, up to ``DRIVE_SLACK``) and
+  ``contour_max <= contour_tol``.
 """
 
 from __future__ import annotations
@@ -43,6 +44,11 @@ from jaxtyping import Array, Bool, Float, Int
 from ._generator import STOP_NONE, GeneratorOutput
 from ._kinematics import fk
 from ._params import ArmParams, DriveParams, MetricParams, cast_floats
+
+# A program speed within 0.1 % of its drive limit counts as within it: Δq/dt carries the
+# rounding of q (float32: ~5e-5 relative for Δq7 at |q7| ~ 3 m), so a relay set to exactly
+# v7_max must not read as over it; 0.1 % is far below any excess a drive would notice.
+DRIVE_SLACK = 1e-3
 
 
 class MetricState(NamedTuple):
@@ -264,7 +270,8 @@ def finalize(
     clean = completed & (jnp.sum(state.jumps) == 0) & (jnp.sum(state.limit_steps) == 0)
     smooth = clean & jnp.all(reversal_rate <= metric.max_reversal_rate)
     drivable = (
-        smooth & jnp.all(state.max_qdot <= drive.omega_max) & (state.max_q7dot <= drive.v7_max)
+        smooth & jnp.all(state.max_qdot <= drive.omega_max * (1 + DRIVE_SLACK))
+        & (state.max_q7dot <= drive.v7_max * (1 + DRIVE_SLACK))
         & (state.contour_max <= metric.contour_tol)
     )
     return Metrics(

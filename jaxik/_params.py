@@ -120,7 +120,7 @@ class MetricParams:
 
     jump_speed: Float[Array, "*batch"] | float = 10.0
     reversal_band: Float[Array, "*batch"] | float = 0.01
-    max_reversal_rate: Float[Array, "*batch"] | float = 1.0
+    max_reversal_rate: Float[Array, "*batch"] | float = 2.0
     contour_tol: Float[Array, "*batch"] | float = 0.005
 
     def __post_init__(self):

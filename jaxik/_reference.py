@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._metrics import Metrics
+from ._metrics import DRIVE_SLACK, Metrics
 
 PI = np.pi
 # MODEL.md: |sin q5| below ~1e-12 is the third singular position (q4 = 0);
@@ -245,7 +245,8 @@ def reference_batch(paths, settings, steps: int, dt: float) -> dict[str, np.ndar
     q7_dot, dq7 = _np(gen.q7_dot, B), _np(gen.dq7, B)
     enabled = _np(gen.enabled, B).astype(bool)
     ind_on = _np(gen.indicators, B, (6,)).astype(bool)
-    rate = np.concatenate([_np(drive.omega_max, B, (6,)), _np(drive.v7_max, B)[:, None]], 1) * dt
+    drive_max = np.concatenate([_np(drive.omega_max, B, (6,)), _np(drive.v7_max, B)[:, None]], 1)
+    rate = drive_max * dt
     jump_speed, band = _np(met.jump_speed, B), _np(met.reversal_band, B) * dt
     speed = _np(settings.tool_speed, B)
     offsets = np.array([0.0, 1.0, -1.0])[:, None]  # probes at q7, q7 + Δq7, q7 − Δq7
@@ -279,6 +280,11 @@ def reference_batch(paths, settings, steps: int, dt: float) -> dict[str, np.ndar
     c_max = np.zeros(B)
     c_sq = np.zeros(B)
     o_max = np.zeros(B)
+    s_last = np.full(B, -np.inf)
+    path_time = np.zeros(B)
+    max_q7dot = np.zeros(B)
+    switches = np.zeros(B, np.int64)
+    prev_moving = np.zeros(B, bool)
 
     for k in range(T):
         t = k * dt
@@ -352,6 +358,13 @@ def reference_batch(paths, settings, steps: int, dt: float) -> dict[str, np.ndar
         base_changes += (bdir != 0) & (base_last != 0) & (bdir != base_last)
         base_last = np.where(bdir != 0, bdir, base_last)
         moving += emit & (direction != 0)
+        max_q7dot = np.where(follow, np.maximum(max_q7dot, spd[:, 6]), max_q7dot)
+        mv = direction != 0
+        switches += follow & (mv != prev_moving)
+        prev_moving = np.where(emit, mv, prev_moving)
+        # The path's own time: the last step whose arc length grew.
+        path_time = np.where(s > s_last, t, path_time)
+        s_last = np.maximum(s_last, s)
         max_q7 = np.where(emit, np.maximum(max_q7, np.abs(q7)), max_q7)
 
         # Rate-limited drives, starting on the first program.
@@ -379,12 +392,26 @@ def reference_batch(paths, settings, steps: int, dt: float) -> dict[str, np.ndar
     with np.errstate(divide="ignore", invalid="ignore"):
         progress = np.where(s_end > 0, s_done / s_end, 1.0)
     progress = np.where(n_em > 0, np.clip(progress, 0, 1), 0.0)
+    stop_t = np.where(completed, t_end, stop_time)
+    rate_time = np.maximum(np.minimum(path_time, stop_t), dt)
+    rev_rate = reversals / rate_time[:, None]
+    clean = completed & (jumps.sum(1) == 0) & (limit_steps.sum(1) == 0)
+    smooth = clean & (rev_rate <= _np(met.max_reversal_rate, B)[:, None]).all(1)
+    speeds = np.concatenate([max_qdot, max_q7dot[:, None]], 1)
+    drivable = smooth & (speeds <= drive_max * (1 + DRIVE_SLACK)).all(1) & (c_max <= _np(met.contour_tol, B))
     out = dict(
         completed=completed,
-        clean=completed & (jumps.sum(1) == 0) & (limit_steps.sum(1) == 0),
+        clean=clean,
+        smooth=smooth,
+        drivable=drivable,
+        path_time=path_time,
+        reversal_rate=rev_rate,
+        max_q7dot=max_q7dot,
+        base_switches=switches,
+        base_switch_rate=switches / rate_time,
         stop_reason=stop_reason,
         stop_step=np.where(completed, -1, stop_step),
-        stop_time=np.where(completed, t_end, stop_time),
+        stop_time=stop_t,
         progress=progress,
         n_emitted=n_em,
         jumps=jumps,

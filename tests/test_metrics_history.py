@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import jaxik
+import jaxik._metrics
 
 T = 300
 DT = 0.01
@@ -186,6 +187,21 @@ def recompute(traj, arm, gen, drive, metric, run):
     m["orientation_max"] = ori.max() if n else 0.0
     m["clean"] = m["completed"] and m["jumps"].sum() == 0 and m["limit_steps"].sum() == 0
 
+    # Path time: the last step whose arc length grew; rates per second of min(path, stop).
+    grew = np.concatenate([[True], s[1:] > np.maximum.accumulate(s)[:-1]])
+    m["path_time"] = float(traj.t[np.flatnonzero(grew)[-1]])
+    rate_time = max(min(m["path_time"], m["stop_time"]), dt)
+    m["reversal_rate"] = m["reversals"] / rate_time
+    m["max_q7dot"] = speed[:, 6].max() if n > 1 else 0.0
+    moving = run.direction[E] != 0
+    m["base_switches"] = int((moving[1:] != moving[:-1]).sum())
+    m["base_switch_rate"] = m["base_switches"] / rate_time
+    m["smooth"] = m["clean"] and bool((m["reversal_rate"] <= float(metric.max_reversal_rate)).all())
+    slack = 1 + jaxik._metrics.DRIVE_SLACK
+    within = (m["max_qdot"] <= np.asarray(drive.omega_max, float) * slack).all() and (
+        m["max_q7dot"] <= float(drive.v7_max) * slack)
+    m["drivable"] = m["smooth"] and bool(within) and m["contour_max"] <= float(metric.contour_tol)
+
     # Per-step flags, as histories (False on steps that were not emitted).
     flags = dict(
         jump=np.zeros((len(E), 6), bool), reversal=np.zeros((len(E), 6), bool),
@@ -199,8 +215,8 @@ def recompute(traj, arm, gen, drive, metric, run):
     return m, flags, drawn
 
 
-INT_FIELDS = {"completed", "clean", "stop_reason", "stop_step", "n_emitted", "jumps", "reversals",
-              "limit_steps", "limit_entries", "base_direction_changes"}
+INT_FIELDS = {"completed", "clean", "smooth", "drivable", "stop_reason", "stop_step", "n_emitted", "jumps",
+              "reversals", "limit_steps", "limit_entries", "base_direction_changes", "base_switches"}
 
 
 @pytest.mark.parametrize("name", list(CASES))

@@ -22,8 +22,8 @@ DT = 0.01
 N_PLANAR = 20
 N_SPLINE = 10
 INT_FIELDS = {f for f in jaxik.Metrics._fields if f in (
-    "completed", "clean", "stop_reason", "stop_step", "n_emitted", "jumps", "reversals",
-    "limit_steps", "limit_entries", "base_direction_changes")}
+    "completed", "clean", "smooth", "drivable", "stop_reason", "stop_step", "n_emitted", "jumps",
+    "reversals", "limit_steps", "limit_entries", "base_direction_changes", "base_switches")}
 
 
 def _excursion(rng, n, total):
@@ -63,6 +63,7 @@ def _settings(rng, n):
     mask[0] = True  # the seed's settings on row 0 (all indicators)
     mask[1] = False  # nothing enabled: J = −inf, the relay never moves
     mask[2] = [True, False, False, False, False, False]
+    levels = np.random.default_rng(n)  # its own stream: the other draws stay as they were
     return jaxik.Settings(
         arm=jaxik.ArmParams(
             L1=rng.uniform(0.3, 0.5, n), L2=rng.uniform(0.6, 0.8, n), L3=rng.uniform(0.6, 0.8, n),
@@ -75,7 +76,9 @@ def _settings(rng, n):
             dq7=rng.uniform(0.002, 0.05, n), enabled=rng.random(n) < 0.75, indicators=mask,
         ),
         drive=jaxik.DriveParams(omega_max=rng.uniform(0.5, 3.0, (n, 6)), v7_max=rng.uniform(0.1, 1.0, n)),
-        metric=jaxik.MetricParams(jump_speed=rng.uniform(4.0, 20.0, n), reversal_band=rng.uniform(0.0, 0.05, n)),
+        metric=jaxik.MetricParams(jump_speed=rng.uniform(4.0, 20.0, n), reversal_band=rng.uniform(0.0, 0.05, n),
+                                  max_reversal_rate=levels.uniform(0.5, 20.0, n),
+                                  contour_tol=levels.uniform(0.001, 0.05, n)),
         tool_speed=rng.uniform(0.2, 0.6, n),
     )
 
@@ -130,6 +133,8 @@ def test_reference_equals_simulate(cases):
     assert (allref["base_travel"] > 0).sum() >= 5 and (allref["base_direction_changes"] > 0).any()
     assert (allref["n_emitted"] == 0).any() or (allref["n_emitted"] < T).sum() >= 5
     assert allref["clean"].any() and (allref["contour_max"] > 1e-3).any()
+    assert allref["smooth"].any()  # levels at their thresholds: tests/test_levels.py
+    assert (allref["base_switches"] > 0).any() and (allref["path_time"] < (T - 1) * DT).any()
 
 
 def test_reference_equals_batch_metrics(cases):
