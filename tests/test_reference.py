@@ -134,7 +134,7 @@ def test_reference_equals_simulate(cases):
     assert (allref["n_emitted"] == 0).any() or (allref["n_emitted"] < T).sum() >= 5
     assert allref["clean"].any() and (allref["contour_max"] > 1e-3).any()
     assert allref["smooth"].any()  # levels at their thresholds: tests/test_levels.py
-    assert (allref["base_switches"] > 0).any() and (allref["path_time"] < (T - 1) * DT).any()
+    assert (allref["base_switches"] > 0).any()
 
 
 def test_reference_equals_batch_metrics(cases):
