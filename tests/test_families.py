@@ -1,0 +1,48 @@
+"""Paths start clean (docs/method.md, "Path families"): 10 000 draws of every family, each
+first pose reachable with the base at q7 = 0 and inside every joint limit of the seed's arm.
+
+The start poses are checked with the NumPy reference IK (jaxik/_reference.py, the table of
+formula (2) implemented literally, float64), not with the JAX IK the families use to redraw.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxik
+from jaxik._families import START_MARGIN, path_keys
+from jaxik._paths import evaluate
+from jaxik._reference import ik as ref_ik
+
+N = 10_000
+
+
+def _start_poses(family, n):
+    """The first poses of paths 0..n-1 of ``family`` (seed 0), as the batch kernel draws them."""
+
+    def first(key):
+        p = family.sample(key, jnp.float32)
+        return evaluate(p, jnp.zeros((), jnp.float32))
+
+    return jax.jit(jax.vmap(first))(path_keys(0, np.arange(n)))
+
+
+@pytest.mark.parametrize("family", [jaxik.SeedLike(), jaxik.Spline(), jaxik.Paper()], ids=lambda f: f.name)
+def test_every_start_is_reachable_and_within_limits(family):
+    n = N if family.name != "paper" else 1
+    pose = jax.tree.map(lambda x: np.asarray(x, np.float64), _start_poses(family, n))
+    L = np.ones(n)
+    q, ok = ref_ik(tuple(pose.r.T), tuple(pose.a.T), tuple(pose.b.T), np.zeros(n), 0.4 * L, 0.7 * L, 0.7 * L, 0.1 * L)
+    q = np.stack(q, 1)
+    assert (~ok).sum() == 0
+    assert (np.abs(q) >= np.pi / 2).any(1).sum() == 0  # inside every limit
+    if family.name != "paper":  # the seed's own path starts where the seed put it
+        # ... with the margin the families draw with (less 1e-3 rad: float32 draws, float64 check).
+        margin = START_MARGIN - 1e-3
+        assert (np.abs(q) > np.pi / 2 - margin).any(1).sum() == 0
+        assert (q[:, 2] > -margin).sum() == 0 and (np.abs(q[:, 4]) < margin).sum() == 0
+        # The draws still spread over the start box (the redraw is not one fixed point).
+        assert np.ptp(pose.r[:, 0]) > 0.5 and np.ptp(pose.r[:, 2]) > 0.3
