@@ -262,7 +262,7 @@ def _run_numpy(cfg):
 
 
 def _domain_poses(n, seed=1):
-    """Configurations of the MODEL.md domain and their poses (float64 NumPy)."""
+    """Configurations of the branch domain (docs/method.md, "Inverse kinematics") and their poses (float64 NumPy)."""
     import numpy as np
 
     from jaxik._reference import _rot_x, _rot_y, _rot_z

@@ -1,6 +1,6 @@
 """jaxik: a JAX batch analyzer of the seed's q7 generator for a PUMA-type arm on an underwater vehicle.
 
-The specification is ``shared/MODEL.md`` (a reading of the 2018 seed paper).
+The specification is ``docs/method.md`` (a reading of the 2018 seed paper).
 """
 
 from ._batch import BatchPlan, batch_metrics, iter_batch, run_batch, sample_paths, stack_settings, use_host_devices

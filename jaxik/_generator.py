@@ -1,12 +1,12 @@
 """The q7 generator: the seed's relay rule of fig. 7, as an ``init``/``update`` pair.
 
-MODEL.md, "The q7 generator": at step k with base ``q7_k``,
+docs/method.md, "The q7 generator": at step k with base ``q7_k``,
 1. solve the IK and compute ``J = J(q7_k)``, ``J+ = J(q7_k + Δq7)``, ``J− = J(q7_k − Δq7)``;
 2. ``J ≤ J_th``: hover, ``q7_{k+1} = q7_k``;
 3. else if ``min(J+, J−) < J``: move towards the smaller, ``q7_{k+1} = q7_k ± q̇7*·dt``;
 4. else: dead end, the operation stops at step k.
 
-Readings that MODEL.md leaves open, decided here:
+Readings that the paper leaves open, decided here (docs/method.md, "Readings the paper leaves open"):
 - the program emitted at step k is ``IK(pose_k, q7_k)``; if that pose is out of reach
   there is no program to emit, so the run stops at k with reason "unreachable" (with the
   generator on or off) and step k is not emitted. At a dead end step k is emitted;

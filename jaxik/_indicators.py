@@ -1,4 +1,4 @@
-"""The six indicators of trouble and their combination ``J`` (MODEL.md, "The six indicators").
+"""The six indicators of trouble and their combination ``J`` (docs/method.md, "The six indicators").
 
 Values are meant to lie in [0, 1] and tend to 1 near trouble. Per-sample functions.
 """

@@ -2,8 +2,8 @@
 
 Per-sample functions: one pose in, one configuration out. They compose with ``jit``,
 ``vmap`` and ``scan``; the dtype follows the pose (float32, or float64 under
-``jax_enable_x64``). The reading of formula (2) is the table in MODEL.md,
-"Inverse kinematics: formula (2) of the seed, read".
+``jax_enable_x64``). The reading of formula (2) is the table in docs/method.md,
+"Inverse kinematics: formula (2), read".
 """
 
 from __future__ import annotations
@@ -17,15 +17,15 @@ from ._params import ArmParams, cast_floats
 
 PI = np.pi
 
-# |sin q5| below this is the third singular position: q4 is 0/0 there (MODEL.md).
+# |sin q5| below this is the third singular position: q4 is 0/0 there (docs/method.md, "Inverse kinematics: formula (2), read").
 SIN_Q5_EPS = 1e-12
 
 
 def reach_tolerance(dtype) -> float:
     """Excess of ``|g3/hypot(g1, g2)|`` over 1 that is rounding, not a lack of reach.
 
-    MODEL.md: "an excess of the order of rounding (~1e-12 in float64, ~1e-6 in float32)
-    is clipped, not flagged".
+    docs/method.md, "Inverse kinematics": "an excess of the order of rounding (~1e-12 in
+    float64, ~1e-6 in float32) is clipped, not flagged".
     """
     return 1e-12 if jnp.dtype(dtype) == jnp.float64 else 2e-6
 
@@ -33,7 +33,7 @@ def reach_tolerance(dtype) -> float:
 def sin_q5_eps(dtype) -> float:
     """|sin q5| below this is the third singular position (q4 = 0).
 
-    MODEL.md's ~1e-12 in float64; in float32 the rounding of |sin q5| is ~1e-7, so the
+    docs/method.md's 1e-12 in float64; in float32 the rounding of |sin q5| is ~1e-7, so the
     threshold is 3e-5 (the pose error of taking q4 = 0 there is below 2·3e-5)."""
     return SIN_Q5_EPS if jnp.dtype(dtype) == jnp.float64 else 3e-5
 
@@ -44,7 +44,7 @@ def wrap(x):
 
 
 def _sign(x):
-    # MODEL.md: sign(0) = +1 so an exact zero never collapses a joint to 0.
+    # docs/method.md, "Inverse kinematics: formula (2), read": sign(0) = +1 so an exact zero never collapses a joint to 0.
     return jnp.where(x >= 0, 1.0, -1.0).astype(x.dtype)
 
 
@@ -114,7 +114,7 @@ def ik(
     q7: Float[Array, ""],
     arm: ArmParams,
 ) -> tuple[Float[Array, "6"], Bool[Array, ""]]:
-    """The seed's closed-form inverse kinematics, formula (2), as read in MODEL.md.
+    """The seed's closed-form inverse kinematics, formula (2), as read in docs/method.md, "Inverse kinematics: formula (2), read".
 
     Args:
         r: desired tool point ``(x*, y*, z*)`` in ``Oxyz``.
@@ -142,7 +142,7 @@ def ik(
     # Every sine and cosine below is formed algebraically from the quantities whose
     # angles formula (2) takes, so the IK costs six atan2 and no sin/cos; each angle is
     # then atan2 of its own (sin, cos), which lands in (-π, π] with no wrapping and is
-    # equal to the MODEL.md forms (wrap(arcsin(.) - atan2(.)), φ - q2, ±arccos(.)).
+    # equal to the docs/method.md forms (wrap(arcsin(.) - atan2(.)), φ - q2, ±arccos(.)).
     rho = jnp.hypot(wx, wy)
     on_axis = rho == 0  # first singular position: q1 = atan2(0, 0) = 0
     s1 = jnp.where(on_axis, 0, -wx / jnp.where(on_axis, 1, rho))
@@ -200,7 +200,7 @@ def ik(
     q4 = _sign(s4) * fm.atan2(jnp.abs(s4), c4)  # sign(0) = +1: +π, never −π
 
     c = jnp.stack([c1 * s4 + s1 * sp * c4, s1 * s4 - c1 * sp * c4, cp * c4])  # joint-5 axis e5
-    beta = _dot(_cross(c, b), a)  # full triple product (MODEL.md): sin q6
+    beta = _dot(_cross(c, b), a)  # full triple product (docs/method.md, β): sin q6
     q6 = _sign(beta) * fm.atan2(jnp.abs(beta), _dot(b, c))  # sign(β) arccos(b·c)
 
     q = jnp.stack([q1, q2, q3, q4, q5, q6])

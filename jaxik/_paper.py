@@ -1,6 +1,6 @@
 """The seed's scenario as code: :func:`paper_path` and :func:`paper_path_spec`.
 
-MODEL.md, "What the seed reports": a smooth path in a vertical plane ``y = const``, made
+docs/method.md, "What the seed reports": a smooth path in a vertical plane ``y = const``, made
 of straight lines, arcs, a loop and an oval, traversed at 0.3 m/s, with ``a* = [0 1 0]``,
 ``b* = [0 0 1]`` except between points 9 and 10. The seed's figures (and so its exact
 path) are not in the text; this is a path designed for the seed's arm
@@ -8,7 +8,7 @@ path) are not in the text; this is a path designed for the seed's arm
 generator (``jaxik.GeneratorParams()``) runs it cleanly. ``docs/paper_path.md`` lists its
 corners, named points and the measured events, and compares them with the seed.
 
-The design rests on three facts of formula (2) with ``a* = [0 1 0]`` (MODEL.md, "Inverse
+The design rests on three facts of formula (2) with ``a* = [0 1 0]`` (docs/method.md, "Inverse
 kinematics"): ``sign(α) = sign(x* − q7)``; near ``x* − q7 = 0`` and the forearm-horizontal
 depth (``φ = 0``) ``|q5| ≈ √(q1² + φ²)`` and ``|q4| = arccos(|sin q1| / |sin q5|)``, with the
 sign of q4 set by ``sign(x* − q7)·sign(φ)``; so in the plane there is one third-singular

@@ -26,7 +26,7 @@ def _default(value, n: int):
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class ArmParams:
-    """The PUMA-type arm on the vehicle (MODEL.md, "Parameters used in the seed").
+    """The PUMA-type arm on the vehicle (docs/method.md, "Parameters used in the seed").
 
     Attributes:
         L1: vertical column from the base ``O'`` to the shoulder, m.
@@ -56,7 +56,7 @@ class ArmParams:
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class GeneratorParams:
-    """The relay generator of q7 (MODEL.md, "The q7 generator", the seed's fig. 7).
+    """The relay generator of q7 (docs/method.md, "The q7 generator", the seed's fig. 7).
 
     Attributes:
         J_th: threshold ``J_th`` in [0, 1] above which the vehicle moves.

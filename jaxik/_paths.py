@@ -112,7 +112,10 @@ def spline_path(waypoints, samples_per_segment: int = 64) -> SplinePath:
     k = wp.shape[0]
     u = jnp.linspace(0, k - 1, samples_per_segment * (k - 1) + 1, dtype=wp.dtype)
     pts = jax.vmap(lambda uu: _catmull_rom(wp, uu))(u)
-    seg = jnp.linalg.norm(jnp.diff(pts, axis=0), axis=-1)
+    # The norm spelled out: a reduction over the size-3 axis rounds differently with the
+    # batch size, and path i must be the same path alone or in any batch.
+    d = jnp.diff(pts, axis=0)
+    seg = jnp.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + d[:, 2] ** 2)
     s_table = jnp.concatenate([jnp.zeros(1, wp.dtype), jnp.cumsum(seg)])
     return SplinePath(waypoints=wp, s_table=s_table)
 

@@ -2,9 +2,9 @@
 
 ``reference_batch(paths, settings, steps, dt)`` computes the same end-of-run metrics as
 the JAX engine (:class:`jaxik.Metrics`, row ``i`` = path ``i`` under setting ``i``), but
-is written from the specification rather than from the JAX code: MODEL.md for the
+is written from the specification rather than from the JAX code: docs/method.md for the
 kinematics, the indicators and the relay rule, the docstrings of :mod:`jaxik._generator`
-(readings MODEL.md leaves open) and :mod:`jaxik._metrics` (metric definitions), and of
+(readings the paper leaves open) and :mod:`jaxik._metrics` (metric definitions), and of
 :mod:`jaxik._paths` (the meaning of the path fields). It is a Python loop over time with
 NumPy arrays over the batch, in float64. It serves two purposes: tests compare it with
 ``simulate``/``batch_metrics`` (exact for counts, 1e-9 for reals), and the benchmark
@@ -24,7 +24,7 @@ import numpy as np
 from ._metrics import DRIVE_SLACK, Metrics
 
 PI = np.pi
-# MODEL.md: |sin q5| below ~1e-12 is the third singular position (q4 = 0);
+# docs/method.md, "Inverse kinematics: formula (2), read": |sin q5| below ~1e-12 is the third singular position (q4 = 0);
 # a reach excess of ~1e-12 (float64) is rounding, clipped, not flagged.
 _SIN_Q5_EPS = 1e-12
 _REACH_TOL = 1e-12
@@ -46,7 +46,7 @@ def _wrap(x):
 
 
 def _sgn(x):
-    # MODEL.md: sign(0) = +1.
+    # docs/method.md, "Inverse kinematics: formula (2), read": sign(0) = +1.
     return np.where(x >= 0, 1.0, -1.0)
 
 
@@ -160,7 +160,7 @@ class _PathEval:
 
 # ---------------------------------------------------------------- kinematics
 def ik(r, a, b, q7, L1, L2, L3, L4):
-    """Formula (2) of the seed as read in MODEL.md; components broadcast together.
+    """Formula (2) of the seed as read in docs/method.md, "Inverse kinematics: formula (2), read"; components broadcast together.
 
     ``r``, ``a``, ``b`` are ``(x, y, z)`` tuples of arrays. Returns ``(q1..q6)`` as a
     tuple of arrays (NaN where unreachable) and the reachable mask.
@@ -208,7 +208,7 @@ def ik(r, a, b, q7, L1, L2, L3, L4):
 
 
 def fk(q, q7, L1, L2, L3, L4):
-    """The MODEL.md chain for a batch: ``q`` is ``(B, 6)``; returns ``r``, ``a`` as ``(B, 3)``."""
+    """The chain of docs/method.md, "Frames and forward kinematics", for a batch: ``q`` is ``(B, 6)``; returns ``r``, ``a`` as ``(B, 3)``."""
     B = q.shape[0]
     R = _rot_z(q[:, 0]) @ _rot_x(q[:, 1])
     p = np.stack([q7, np.zeros(B), L1 * np.ones(B)], -1) + L2[:, None] * R[:, :, 1]
@@ -311,7 +311,7 @@ def reference_batch(paths, settings, steps: int, dt: float) -> dict[str, np.ndar
         J, Jp, Jm = Jtot
         qk, okk, Jk = q[0], ok[0], Jall[0]
 
-        # --- the relay (MODEL.md steps 2-4, readings of jaxik._generator).
+        # --- the relay (docs/method.md, "The q7 generator", steps 2-4; readings of jaxik._generator).
         live = ~stopped
         unreachable = live & ~okk
         decide = live & okk & enabled & (J > J_th)

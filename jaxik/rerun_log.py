@@ -6,7 +6,7 @@ network connection: :func:`write_recording` streams to a file sink only.
 
 Entity paths (``P`` is a run's prefix, e.g. ``runs/seed/fixed``):
 
-- ``P/scene`` — the 3D root, ``RIGHT_HAND_Z_DOWN`` (MODEL.md: ``Oz`` points down);
+- ``P/scene`` — the 3D root, ``RIGHT_HAND_Z_DOWN`` (docs/method.md, "Frames and forward kinematics": ``Oz`` points down);
   ``P/scene/arm/program`` (line strip base → shoulder → elbow → wrist → tool of the
   program q), ``P/scene/arm/joints`` (its five points), ``P/scene/arm/drive`` (the
   same strip for the drive-reached ``q_act``), ``P/scene/vehicle`` (a box above the base

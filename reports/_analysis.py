@@ -22,7 +22,7 @@ from ._load import METHODS
 
 # Parameters that only the relay generator reads: the fixed base ignores them.
 GEN_COLUMNS = ("J_th", "q7_dot", "dq7") + tuple(f"{j}_on" for j in INDICATORS)
-# The seed's generator settings (MODEL.md, "Parameters used in the seed").
+# The seed's generator settings (docs/method.md, "Parameters used in the seed").
 SEED_GEN = {"J_th": 0.9, "q7_dot": 0.3, "dq7": 0.01, **{f"{j}_on": True for j in INDICATORS}}
 RATE_NAMES = ("clean", "jump", "violation", "dead_end", "unreachable")
 RATE_TITLES = {"clean": "clean completion", "completed": "completion", "jump": "jump",

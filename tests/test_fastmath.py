@@ -131,7 +131,7 @@ def _wrap64(x):
 
 @pytest.fixture(scope="module")
 def poses():
-    """Random configurations of the MODEL.md domain, their poses and the float64 IK."""
+    """Random configurations of the branch domain (docs/method.md, "Inverse kinematics"), their poses and the float64 IK."""
     rng = np.random.default_rng(7)
     n = 30_000
     q2 = rng.uniform(-np.pi / 2, np.pi / 2, n)

@@ -1,4 +1,4 @@
-"""The q7 generator: the relay rule of the seed's fig. 7 (MODEL.md, "The q7 generator")
+"""The q7 generator: the relay rule of the seed's fig. 7 (docs/method.md, "The q7 generator")
 and the readings documented in jaxik._generator, on constructed poses.
 
 Each case states why the pose produces it and checks the preconditions (the J values)

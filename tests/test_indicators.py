@@ -1,4 +1,4 @@
-"""The six indicators and their combination (MODEL.md, "The six indicators").
+"""The six indicators and their combination (docs/method.md, "The six indicators").
 
 Values at hand-computed poses (the arithmetic is written out next to each number), the
 J2 reading of the seed's misprinted parenthesis, the ranges the text promises, and
@@ -69,7 +69,7 @@ def test_J1_joint_limits_and_q7():
 
 
 def test_J2_reading_of_the_misprinted_parenthesis():
-    """MODEL.md's reading (2 − |a_xy| − |r_xy|/(L2+L3+L4))/2 spans exactly [0, 1]:
+    """docs/method.md's reading (2 − |a_xy| − |r_xy|/(L2+L3+L4))/2 spans exactly [0, 1]:
     1 with the tool on the vertical through the base and a vertical (the first singular
     position), 0 fully stretched horizontally with a horizontal; base frame, so it moves
     with q7."""

@@ -1,15 +1,15 @@
-"""Forward and inverse kinematics (MODEL.md, "Frames and forward kinematics" and
+"""Forward and inverse kinematics (docs/method.md, "Frames and forward kinematics" and
 "Inverse kinematics: formula (2) of the seed, read").
 
 What is checked:
-- FK against an independent NumPy chain and the poses MODEL.md states in words;
-- FK(IK(FK(q))) = FK(q) over the MODEL.md branch domain (hypothesis, batches of
+- FK against an independent NumPy chain and the poses docs/method.md states in words;
+- FK(IK(FK(q))) = FK(q) over the docs/method.md branch domain (hypothesis, batches of
   configurations per example), in float64 and float32, near the full stretch and the
   third singular position, and at the exact special points (q3 = 0, q5 = 0, x* − q7 = 0);
 - IK(FK(q)) = q where the branch is unique, and which configuration is returned otherwise;
 - reachability: the annulus |L2 − L3| <= |W − shoulder| <= L2 + L3, NaN outside;
 - the seed's printed forms of formula (2), implemented literally here in NumPy, give the
-  same joints as jaxik.ik wherever MODEL.md says they are valid;
+  same joints as jaxik.ik wherever docs/method.md says they are valid;
 - jit / vmap / scan and the dtype rules.
 
 Tolerances are the ones issue 2 asks for. The pose tolerances leave out configurations
@@ -105,7 +105,7 @@ def _floats(lo, hi, open_=False):
 
 @st.composite
 def configs(draw, q3=(-PI, 0.0), q5=None, band=0.0, n=B):
-    """``n`` configurations of the MODEL.md branch domain (the domain condition is
+    """``n`` configurations of the docs/method.md branch domain (the domain condition is
     returned as a mask, so every batch has the same shape and nothing recompiles).
 
     q2 ∈ (−π/2, π/2), q3 ∈ (q3[0], q3[1]) open, q1 ∈ [−π, π], q7 ∈ [−5, 5]; the wrist
@@ -135,7 +135,7 @@ def configs(draw, q3=(-PI, 0.0), q5=None, band=0.0, n=B):
 
 
 def in_domain(q, arm=ARM, axis_clearance=0.0):
-    """The MODEL.md condition L2 cos q2 + L3 cos(q2 + q3) > 0 (W in front of the column).
+    """The docs/method.md condition L2 cos q2 + L3 cos(q2 + q3) > 0 (W in front of the column).
 
     ``axis_clearance`` > 0 asks W to be that far (m) from the vertical through the base:
     at the first singular position q1 = atan2(−W_x, W_y) is decided by rounding, and a
@@ -331,7 +331,7 @@ def test_q5_zero_explicit_pose_q4_zero_q6_takes_the_roll():
 
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_q5_zero_exactly_q4_returned_zero(dtype):
-    """MODEL.md: at the third singular position q4 = 0 and q6 takes the whole roll.
+    """docs/method.md: at the third singular position q4 = 0 and q6 takes the whole roll.
 
     (q3 is kept 0.5 rad away from 0 and −π, where the arcsin conditioning of q2 makes the
     computed forearm direction, and with it q5, differ from 0 by more than rounding.)"""
@@ -488,7 +488,7 @@ def test_out_of_reach_float32_gives_nan():
 
 # ---------------------------------------------------------------- the seed's printed forms
 def _sgn(x):
-    return np.where(x >= 0, 1.0, -1.0)  # MODEL.md: sign(0) = +1
+    return np.where(x >= 0, 1.0, -1.0)  # docs/method.md: sign(0) = +1
 
 
 def seed_printed_ik(r, a, b, q7, L=(0.4, 0.7, 0.7, 0.1)):
@@ -539,7 +539,7 @@ def _horizontal_a_poses(rng, n):
 
 
 def test_seed_printed_forms_equal_implemented_where_valid():
-    """MODEL.md table: equal for W_y > 0, f1 < 0, |φ| < π/2 (cos φ > 0), a_y > 0, a_z = 0."""
+    """docs/method.md table: equal for W_y > 0, f1 < 0, |φ| < π/2 (cos φ > 0), a_y > 0, a_z = 0."""
     rng = np.random.default_rng(11)
     r, a, b, q7 = _horizontal_a_poses(rng, 20000)
     with jax.enable_x64(True):
@@ -561,7 +561,7 @@ def _misses(x, y, tol=1e-3):
 
 
 def test_seed_printed_forms_fail_where_model_says_they_do():
-    """The readings MODEL.md decided, shown on poses: where f1 > 0 the printed arctg(f3/f1)
+    """The readings docs/method.md decided, shown on poses: where f1 > 0 the printed arctg(f3/f1)
     is off by π; where |φ| > π/2 the printed arcsin for q3 cannot return φ; where cos φ < 0
     the printed sign(k) picks the wrong q4 (given the right arm angles). jaxik.ik
     reproduces them all. (The two-component β, by contrast, is never wrong: see below.)"""

@@ -1,4 +1,4 @@
-"""The seed's scenario (MODEL.md, "What the seed reports") on ``jaxik.paper_path``.
+"""The seed's scenario (docs/method.md, "What the seed reports") on ``jaxik.paper_path``.
 
 The numbers are what this path produces with the seed's arm at dt = 0.01 s (measured in
 float32 and float64; docs/paper_path.md lists them and compares them with the seed).

@@ -149,7 +149,7 @@ def test_reference_equals_batch_metrics(cases):
 
 
 def test_reference_ik_round_trip():
-    # The reference's own IK and FK are mutually consistent on the MODEL.md domain.
+    # The reference's own IK and FK are mutually consistent on the branch domain (docs/method.md, "Inverse kinematics").
     rng = np.random.default_rng(3)
     n = 2000
     L1, L2, L3, L4 = 0.4, 0.7, 0.7, 0.1

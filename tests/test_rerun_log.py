@@ -179,7 +179,7 @@ def test_run_scene(case, store):
     n_emitted = int(fixed.metrics.n_emitted)
     assert len(drawn[0]) == n_emitted
     np.testing.assert_allclose(np.asarray(drawn[0]), np.asarray(fixed.r_act)[:n_emitted], atol=1e-6)
-    # Oz points down in the model frame (MODEL.md): the 3D root says so.
+    # Oz points down in the model frame (docs/method.md, "Frames and forward kinematics"): the 3D root says so.
     z_down = rr.components.ViewCoordinates.RIGHT_HAND_Z_DOWN.as_arrow_array().to_pylist()
     assert _static(store, f"/{FIXED}/scene", "ViewCoordinates:xyz") == z_down
     assert z_down != rr.components.ViewCoordinates.RIGHT_HAND_Z_UP.as_arrow_array().to_pylist()
