@@ -50,6 +50,9 @@ from ._params import ArmParams, DriveParams, MetricParams, cast_floats
 # v7_max must not read as over it; 0.1 % is far below any excess a drive would notice.
 DRIVE_SLACK = 1e-3
 
+# The success levels, weakest first; each is the previous one and more (finalize).
+LEVELS = ("completed", "clean", "smooth", "drivable")
+
 
 class MetricState(NamedTuple):
     n_emitted: Int[Array, ""]

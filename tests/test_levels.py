@@ -79,7 +79,8 @@ def ramp(joint, speed, steps=(20, 40)):
 
 def test_held_pose_is_every_level():
     m = run()
-    assert m.completed and m.clean and m.smooth and m.drivable
+    assert metrics.LEVELS == ("completed", "clean", "smooth", "drivable")
+    assert all(bool(getattr(m, level)) for level in metrics.LEVELS)
     assert m.path_time == pytest.approx(1.0, abs=1e-12)
     assert m.reversals.sum() == 0 and m.contour_max == pytest.approx(0.0, abs=1e-12)
 
