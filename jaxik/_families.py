@@ -10,6 +10,7 @@ configuration of the compiled kernel, while their samples are pytrees (:class:`P
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, fields
 
 import jax
@@ -71,6 +72,9 @@ def _start_score(r, a, b):
     return jnp.where(ok & jnp.isfinite(score), score, jnp.inf)
 
 
+# Jitted so that an eager (un-jitted) vmap of a family's sample, as in sample_paths,
+# compiles the 32 IK candidates once instead of dispatching them op by op.
+@functools.partial(jax.jit, static_argnums=1)
 def _pick_start(points, dtype):
     """The first clean candidate start of ``points`` (shape ``(START_TRIES, 3)``, ``(x, y, z)``),
     else the least bad; the orientation at ``s = 0`` is always ``a0, b0`` (an excursion's
