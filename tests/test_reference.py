@@ -79,7 +79,9 @@ def _settings(rng, n):
         metric=jaxik.MetricParams(jump_speed=rng.uniform(4.0, 20.0, n), reversal_band=rng.uniform(0.0, 0.05, n),
                                   max_reversal_rate=levels.uniform(0.5, 20.0, n),
                                   contour_tol=levels.uniform(0.001, 0.05, n)),
-        tool_speed=rng.uniform(0.2, 0.6, n),
+        # a few rows fast enough to reach the end of their path: the path time is then shorter
+        # than the run, and rates per second use it
+        tool_speed=np.where(np.arange(n) % 5 == 4, levels.uniform(1.5, 2.5, n), rng.uniform(0.2, 0.6, n)),
     )
 
 
@@ -134,7 +136,7 @@ def test_reference_equals_simulate(cases):
     assert (allref["n_emitted"] == 0).any() or (allref["n_emitted"] < T).sum() >= 5
     assert allref["clean"].any() and (allref["contour_max"] > 1e-3).any()
     assert allref["smooth"].any()  # levels at their thresholds: tests/test_levels.py
-    assert (allref["base_switches"] > 0).any()
+    assert (allref["base_switches"] > 0).any() and (allref["path_time"] < (T - 1) * DT).sum() >= 2
 
 
 def test_reference_equals_batch_metrics(cases):
