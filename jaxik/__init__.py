@@ -1,6 +1,6 @@
 """jaxik: a JAX batch analyzer of the seed's q7 generator for a PUMA-type arm on an underwater vehicle.
 
-The specification is ``shared/MODEL.md`` (a reading of the 2018 seed paper).
+The specification is ``docs/method.md`` (a reading of the 2018 seed paper).
 
 The stable surface is :data:`__all__`, grouped by use: a few verbs and the parameter
 classes at the top level, and namespaces for the rest (``jaxik.paths``,

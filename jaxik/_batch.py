@@ -141,7 +141,7 @@ def _pair_run(paths: Path, settings: Settings, steps: int, dt, unroll: int) -> t
     carry, _ = jax.lax.scan(body, carry0, jnp.arange(steps, dtype=jnp.int32), unroll=unroll)
     t_end = jnp.asarray(steps - 1, dtype) * dt
     s_end = jax.vmap(lambda p, v: arc_length_at(p, t_end, v))(paths, settings.tool_speed)
-    m = jax.vmap(lambda c, se: _step.finish(c, se, t_end, dt))(carry, s_end)
+    m = jax.vmap(lambda c, se, st: _step.finish(c, se, t_end, dt, st))(carry, s_end, settings)
     return m, jax.vmap(lambda c: _step.extras(c, method.name))(carry)
 
 

@@ -25,7 +25,7 @@ DEFAULT_METHOD = "relay"  # the method of a setting that names none
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class ArmParams:
-    """The PUMA-type arm on the vehicle (MODEL.md, "Parameters used in the seed")."""
+    """The PUMA-type arm on the vehicle (docs/method.md, "Parameters used in the seed")."""
 
     L1: Float[Array, "*batch"] | float = param(0.4, range=closed(0.0), unit="m",
                                                doc="vertical column from the base O' to the shoulder")
@@ -45,7 +45,7 @@ class ArmParams:
 @jax.tree_util.register_dataclass
 @dataclass(frozen=True)
 class GeneratorParams:
-    """The q7 generator's parameters (MODEL.md, "The q7 generator", the seed's fig. 7).
+    """The q7 generator's parameters (docs/method.md, "The q7 generator", the seed's fig. 7).
 
     ``enabled`` is the low-level switch of :func:`jaxik._generator.update` (a traced
     boolean, kept for per-sample callers); sweeps, the batch engine and the runs table
@@ -90,6 +90,12 @@ class MetricParams:
     reversal_band: Float[Array, "*batch"] | float = param(
         0.01, range=closed(0.0), unit="rad/s",
         doc="dead band on |dq_i|/dt: slower steps keep the remembered direction")
+    max_reversal_rate: Float[Array, "*batch"] | float = param(
+        2.0, range=closed(0.0), unit="1/s",
+        doc="the smooth level's bound on every joint's velocity reversals per second of path time")
+    contour_tol: Float[Array, "*batch"] | float = param(
+        0.005, range=closed(0.0), unit="m",
+        doc="the drivable level's bound on the contour error under the rate-limited drives")
 
     def __post_init__(self):
         check(self)

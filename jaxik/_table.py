@@ -9,14 +9,15 @@ element of a vector setting (``q1_max``..``q6_max``, ``omega1_max``..``omega6_ma
 parameters under their plain keys (NaN on rows of other methods).
 :func:`settings_columns` and :func:`settings_from_row` are the two directions.
 
-Metric columns: ``completed``, ``clean``, ``stop_reason`` ("none", "dead end",
+Metric columns: ``completed``, ``clean``, ``smooth``, ``drivable``, ``stop_reason`` ("none", "dead end",
 "unreachable"), ``dead_end``, ``unreachable``, ``stop_step``, ``stop_time``, ``progress``,
 ``n_emitted``, ``jumps`` (total) and ``jumps_q1``..``jumps_q6``, ``has_jump``,
 ``reversals_q1``..``q6``, ``max_qdot_q1``..``q6``, ``limit_steps_q1``..``q7``,
 ``violation_steps`` (total), ``has_violation``, ``limit_entries_q1``..``q7``,
 ``max_limit_ratio_q1``..``q7``, ``time_above_J1``..``J6``, ``max_J1``..``J6``,
 ``base_travel``, ``base_moving_fraction``, ``base_direction_changes``, ``max_abs_q7``,
-``contour_max``, ``contour_rms``, ``orientation_max``.
+``contour_max``, ``contour_rms``, ``orientation_max``, ``path_time``,
+``reversal_rate_q1``..``q6``, ``max_q7dot``, ``base_switches``, ``base_switch_rate``.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ INDICATORS = list(INDICATOR_NAMES)
 
 
 _PER_JOINT = {
-    "jumps": JOINTS6, "reversals": JOINTS6, "max_qdot": JOINTS6,
+    "jumps": JOINTS6, "reversals": JOINTS6, "reversal_rate": JOINTS6, "max_qdot": JOINTS6,
     "limit_steps": JOINTS7, "limit_entries": JOINTS7, "max_limit_ratio": JOINTS7,
 }
 _PER_INDICATOR = {"time_above": INDICATORS, "max_J": INDICATORS}

@@ -6,9 +6,9 @@ step benchmark (the "vectorized NumPy" baseline) compare jaxik against it. It co
 
 ``reference_batch(paths, settings, steps, dt)`` computes the same end-of-run metrics as
 the JAX engine (:class:`jaxik.Metrics`, row ``i`` = path ``i`` under setting ``i``), but
-is written from the specification rather than from the JAX code: MODEL.md for the
+is written from the specification rather than from the JAX code: docs/method.md for the
 kinematics, the indicators and the relay rule, the docstrings of :mod:`jaxik._generator`
-(readings MODEL.md leaves open) and :mod:`jaxik._metrics` (metric definitions), and of
+(readings the paper leaves open) and :mod:`jaxik._metrics` (metric definitions), and of
 :mod:`jaxik._paths` (the meaning of the path fields). It is a Python loop over time with
 NumPy arrays over the batch, in float64. It serves two purposes: tests compare it with
 ``simulate``/``batch_metrics`` (exact for counts, 1e-9 for reals), and the benchmark
@@ -25,10 +25,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._metrics import Metrics
+from ._metrics import DRIVE_SLACK, Metrics
 
 PI = np.pi
-# MODEL.md: |sin q5| below ~1e-12 is the third singular position (q4 = 0);
+# docs/method.md, "Inverse kinematics: formula (2), read": |sin q5| below ~1e-12 is the third singular position (q4 = 0);
 # a reach excess of ~1e-12 (float64) is rounding, clipped, not flagged.
 _SIN_Q5_EPS = 1e-12
 _REACH_TOL = 1e-12
@@ -50,7 +50,7 @@ def _wrap(x):
 
 
 def _sgn(x):
-    # MODEL.md: sign(0) = +1.
+    # docs/method.md, "Inverse kinematics: formula (2), read": sign(0) = +1.
     return np.where(x >= 0, 1.0, -1.0)
 
 
@@ -164,7 +164,7 @@ class _PathEval:
 
 # ---------------------------------------------------------------- kinematics
 def ik(r, a, b, q7, L1, L2, L3, L4):
-    """Formula (2) of the seed as read in MODEL.md; components broadcast together.
+    """Formula (2) of the seed as read in docs/method.md, "Inverse kinematics: formula (2), read"; components broadcast together.
 
     ``r``, ``a``, ``b`` are ``(x, y, z)`` tuples of arrays. Returns ``(q1..q6)`` as a
     tuple of arrays (NaN where unreachable) and the reachable mask.
@@ -212,7 +212,7 @@ def ik(r, a, b, q7, L1, L2, L3, L4):
 
 
 def fk(q, q7, L1, L2, L3, L4):
-    """The MODEL.md chain for a batch: ``q`` is ``(B, 6)``; returns ``r``, ``a`` as ``(B, 3)``."""
+    """The chain of docs/method.md, "Frames and forward kinematics", for a batch: ``q`` is ``(B, 6)``; returns ``r``, ``a`` as ``(B, 3)``."""
     B = q.shape[0]
     R = _rot_z(q[:, 0]) @ _rot_x(q[:, 1])
     p = np.stack([q7, np.zeros(B), L1 * np.ones(B)], -1) + L2[:, None] * R[:, :, 1]
@@ -250,7 +250,8 @@ def reference_batch(paths, settings, steps: int, dt: float) -> dict[str, np.ndar
     # The fixed method is the relay switched off (``gen.enabled`` is the pre-registry switch).
     enabled = _np(gen.enabled, B).astype(bool) & (getattr(settings, "method", "relay") != "fixed")
     ind_on = _np(gen.indicators, B, (6,)).astype(bool)
-    rate = np.concatenate([_np(drive.omega_max, B, (6,)), _np(drive.v7_max, B)[:, None]], 1) * dt
+    drive_max = np.concatenate([_np(drive.omega_max, B, (6,)), _np(drive.v7_max, B)[:, None]], 1)
+    rate = drive_max * dt
     jump_speed, band = _np(met.jump_speed, B), _np(met.reversal_band, B) * dt
     speed = _np(settings.tool_speed, B)
     offsets = np.array([0.0, 1.0, -1.0])[:, None]  # probes at q7, q7 + Δq7, q7 − Δq7
@@ -284,6 +285,11 @@ def reference_batch(paths, settings, steps: int, dt: float) -> dict[str, np.ndar
     c_max = np.zeros(B)
     c_sq = np.zeros(B)
     o_max = np.zeros(B)
+    s_last = np.full(B, -np.inf)
+    path_time = np.zeros(B)
+    max_q7dot = np.zeros(B)
+    switches = np.zeros(B, np.int64)
+    prev_moving = np.zeros(B, bool)
 
     for k in range(T):
         t = k * dt
@@ -310,7 +316,7 @@ def reference_batch(paths, settings, steps: int, dt: float) -> dict[str, np.ndar
         J, Jp, Jm = Jtot
         qk, okk, Jk = q[0], ok[0], Jall[0]
 
-        # --- the relay (MODEL.md steps 2-4, readings of jaxik._generator).
+        # --- the relay (docs/method.md, "The q7 generator", steps 2-4; readings of jaxik._generator).
         live = ~stopped
         unreachable = live & ~okk
         decide = live & okk & enabled & (J > J_th)
@@ -357,6 +363,13 @@ def reference_batch(paths, settings, steps: int, dt: float) -> dict[str, np.ndar
         base_changes += (bdir != 0) & (base_last != 0) & (bdir != base_last)
         base_last = np.where(bdir != 0, bdir, base_last)
         moving += emit & (direction != 0)
+        max_q7dot = np.where(follow, np.maximum(max_q7dot, spd[:, 6]), max_q7dot)
+        mv = direction != 0
+        switches += follow & (mv != prev_moving)
+        prev_moving = np.where(emit, mv, prev_moving)
+        # The path's own time: the last step whose arc length grew.
+        path_time = np.where(s > s_last, t, path_time)
+        s_last = np.maximum(s_last, s)
         max_q7 = np.where(emit, np.maximum(max_q7, np.abs(q7)), max_q7)
 
         # Rate-limited drives, starting on the first program.
@@ -384,12 +397,26 @@ def reference_batch(paths, settings, steps: int, dt: float) -> dict[str, np.ndar
     with np.errstate(divide="ignore", invalid="ignore"):
         progress = np.where(s_end > 0, s_done / s_end, 1.0)
     progress = np.where(n_em > 0, np.clip(progress, 0, 1), 0.0)
+    stop_t = np.where(completed, t_end, stop_time)
+    rate_time = np.maximum(np.minimum(path_time, stop_t), dt)
+    rev_rate = reversals / rate_time[:, None]
+    clean = completed & (jumps.sum(1) == 0) & (limit_steps.sum(1) == 0)
+    smooth = clean & (rev_rate <= _np(met.max_reversal_rate, B)[:, None]).all(1)
+    speeds = np.concatenate([max_qdot, max_q7dot[:, None]], 1)
+    drivable = smooth & (speeds <= drive_max * (1 + DRIVE_SLACK)).all(1) & (c_max <= _np(met.contour_tol, B))
     out = dict(
         completed=completed,
-        clean=completed & (jumps.sum(1) == 0) & (limit_steps.sum(1) == 0),
+        clean=clean,
+        smooth=smooth,
+        drivable=drivable,
+        path_time=path_time,
+        reversal_rate=rev_rate,
+        max_q7dot=max_q7dot,
+        base_switches=switches,
+        base_switch_rate=switches / rate_time,
         stop_reason=stop_reason,
         stop_step=np.where(completed, -1, stop_step),
-        stop_time=np.where(completed, t_end, stop_time),
+        stop_time=stop_t,
         progress=progress,
         n_emitted=n_em,
         jumps=jumps,
