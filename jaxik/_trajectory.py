@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from ._validate import check_finite, concrete
+from ._validate import check_finite, check_nondecreasing, check_real, is_user_value
 
 UNIT_TOL = 1e-5
 
@@ -35,9 +35,13 @@ class Trajectory:
     s: Float[Array, "*batch T"] | None = None
 
     def __post_init__(self):
-        t, r, a, b = (concrete(x) for x in (self.t, self.r, self.a, self.b))
+        fields = {"t": self.t, "r": self.r, "a": self.a, "b": self.b}
+        if not any(is_user_value(x) for x in fields.values()):
+            return  # tracers, abstract values or sentinels: JAX is rebuilding the pytree
+        # A user's value: strings, None, booleans and complex numbers are refused, not coerced.
+        t, r, a, b = (check_real(f"Trajectory.{k}", x) for k, x in fields.items())
         if any(x is None for x in (t, r, a, b)):
-            return  # tracers or placeholders: JAX is rebuilding the pytree
+            return  # mixed with placeholders (JAX rebuilding under a transform)
         for name, x in (("t", t), ("r", r), ("a", a), ("b", b)):
             check_finite(f"Trajectory.{name}", x)
         if t.ndim < 1 or t.shape[-1] < 2:
@@ -60,11 +64,13 @@ class Trajectory:
         if np.any(dot > UNIT_TOL):
             raise ValueError(f"Trajectory.a and .b must be orthogonal, got a·b = {dot[dot > UNIT_TOL].ravel()[0]!r}")
         if self.s is not None:
-            s = concrete(self.s)
+            s = check_real("Trajectory.s", self.s)
             if s is not None:
                 check_finite("Trajectory.s", s)
                 if s.shape != t.shape:
                     raise ValueError(f"Trajectory.s must have shape {t.shape}, got {s.shape}")
+                # s is an arc length: it never runs backwards along the path.
+                check_nondecreasing("Trajectory.s", s)
 
     @property
     def dt(self):

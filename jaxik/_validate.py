@@ -73,3 +73,98 @@ def check_shape_tail(name: str, x: Any, tail: tuple[int, ...]) -> None:
         return
     if arr.shape[arr.ndim - len(tail):] != tail or arr.ndim < len(tail):
         raise ValueError(f"{name} must have trailing shape {tail}, got shape {arr.shape}")
+
+
+# ---------------------------------------------------------------- strict types at the library boundary
+UINT32_END = 2**32
+
+
+def is_placeholder(x: Any) -> bool:
+    """Whether ``x`` is something JAX puts into a pytree while it transforms one (a tracer,
+    an abstract value such as ``ShapeDtypeStruct``) rather than a user's value."""
+    if isinstance(x, jax.core.Tracer):
+        return True
+    return not isinstance(x, (np.ndarray, np.generic, jax.Array)) and hasattr(x, "shape") and hasattr(x, "dtype")
+
+
+def check_real(name: str, x: Any, *, allow_none: bool = False) -> np.ndarray | None:
+    """``x`` as a real (integer or floating) NumPy array, or ``None`` for a JAX placeholder.
+
+    Strings, bytes, ``None`` (unless ``allow_none``), booleans, complex numbers and
+    anything else that is not a real number or array of them raise ``ValueError``
+    naming ``name``: they are refused, never coerced.
+    """
+    if x is None:
+        if allow_none:
+            return None
+        raise ValueError(f"{name} must be a real number or array, got None")
+    if is_placeholder(x):
+        return None
+    if isinstance(x, (str, bytes)):
+        raise ValueError(f"{name} must be a real number or array, got the string {x!r}")
+    if isinstance(x, (bool, np.bool_)):
+        raise ValueError(f"{name} must be a real number or array, got the boolean {x!r}")
+    if isinstance(x, (complex, np.complexfloating)):
+        raise ValueError(f"{name} must be a real number or array, got the complex number {x!r}")
+    if not isinstance(x, (int, float, np.ndarray, np.generic, jax.Array, list, tuple)):
+        raise ValueError(f"{name} must be a real number or array, got {type(x).__name__} {x!r:.60}")
+    try:
+        arr = np.asarray(x)
+    except (ValueError, TypeError, OverflowError) as e:  # ragged lists and the like
+        raise ValueError(f"{name} must be a real number or array, got {x!r:.60} ({e})") from None
+    if arr.dtype.kind not in "iuf":
+        what = {"b": "booleans", "c": "complex numbers", "U": "strings", "S": "bytes", "O": "objects"}.get(
+            arr.dtype.kind, f"dtype {arr.dtype}")
+        raise ValueError(f"{name} must hold real numbers, got {what}: {_show(arr)}")
+    return arr
+
+
+def check_nondecreasing(name: str, x: Any) -> None:
+    """Raise ``ValueError`` if ``x`` decreases anywhere along its last axis."""
+    arr = concrete(x)
+    if arr is None or arr.ndim == 0:
+        return
+    d = np.diff(arr, axis=-1)
+    if np.any(d < 0):
+        i = np.argwhere(d < 0)[0]
+        at = tuple(int(v) for v in i)
+        raise ValueError(f"{name} must be non-decreasing, got {arr[at[:-1] + (at[-1],)]!r} then "
+                         f"{arr[at[:-1] + (at[-1] + 1,)]!r} at index {at[-1]}")
+
+
+def check_uint32(name: str, x: Any) -> np.ndarray:
+    """``x`` as an int64 array of integers in [0, 2**32) (a seed, trajectory ids), else ``ValueError``.
+
+    Booleans, floats (even integral ones), strings and values outside the range are refused:
+    ids must never wrap modulo 2**32 into another trajectory.
+    """
+    if isinstance(x, (bool, np.bool_)) or x is None or isinstance(x, (str, bytes, float, complex)):
+        raise ValueError(f"{name} must be an integer in [0, 2**32), got {x!r}")
+    if isinstance(x, (list, tuple)) and any(isinstance(v, bool) for v in x):
+        raise ValueError(f"{name} must hold integers in [0, 2**32), got a boolean in {list(x)[:6]!r}")
+    if isinstance(x, int):  # a Python int of any size: compare before NumPy can overflow
+        if not 0 <= x < UINT32_END:
+            raise ValueError(f"{name} must lie in [0, 2**32), got {x!r}")
+        return np.asarray(x, np.int64)
+    try:
+        arr = np.asarray(x)
+    except (ValueError, TypeError, OverflowError) as e:
+        raise ValueError(f"{name} must hold integers in [0, 2**32), got {x!r:.60} ({e})") from None
+    if arr.dtype.kind == "O" and all(isinstance(v, int) and not isinstance(v, bool) for v in arr.ravel()):
+        bad = [v for v in arr.ravel() if not 0 <= v < UINT32_END]
+        raise ValueError(f"{name} must lie in [0, 2**32), got {bad[0]!r}" if bad else
+                         f"{name} must hold integers in [0, 2**32), got {x!r:.60}")
+    if arr.dtype.kind not in "iu":
+        raise ValueError(f"{name} must hold integers in [0, 2**32), got dtype {arr.dtype}: {_show(arr)}")
+    bad = (arr < 0) | (arr.astype(np.uint64) >= UINT32_END) if arr.dtype.kind == "i" else arr >= UINT32_END
+    if np.any(bad):
+        raise ValueError(f"{name} must lie in [0, 2**32), got {_show(arr[bad])}")
+    return arr.astype(np.int64)
+
+
+def is_user_value(x: Any) -> bool:
+    """Whether ``x`` is a value a user wrote (a number, string, array, list), as opposed to
+    ``None``, a tracer, an abstract value or a sentinel that JAX puts into a pytree."""
+    if is_placeholder(x):
+        return False
+    return isinstance(x, (str, bytes, bool, int, float, complex, np.ndarray, np.generic, jax.Array, list, tuple))
