@@ -86,12 +86,8 @@ def check_name(name, key: str = "name") -> str:
         why = "must not start with '.' (a hidden folder) or '-' (read as an option)"
     elif name != name.strip() or name.endswith("."):
         why = "must not start or end with a space or end with '.'"
-    else:
-        try:
-            if len(name.encode("utf-8")) > NAME_MAX_BYTES:
-                why = f"must be at most {NAME_MAX_BYTES} bytes in UTF-8, got {len(name.encode('utf-8'))}"
-        except UnicodeEncodeError:
-            why = "must be valid Unicode (found a lone surrogate)"
+    elif len(name.encode("utf-8")) > NAME_MAX_BYTES:  # lone surrogates are not printable: encoding succeeds
+        why = f"must be at most {NAME_MAX_BYTES} bytes in UTF-8, got {len(name.encode('utf-8'))}"
     if why:
         raise FolderError(f"{key} = {name!r}: {why}")
     return name
@@ -125,7 +121,7 @@ def check_out(path, flag: str = "--out") -> Path:
     p = Path(os.path.abspath(os.fspath(path)))
     real = Path(os.path.realpath(p))
     for top in _SYSTEM_ROOTS:
-        if _is_under(real, top):
+        if _is_under(p, top) or _is_under(real, top):
             raise FolderError(f"{flag} {path}: inside {top}, a system tree jaxik never writes to")
     try:
         if real.exists() and not real.is_dir():
@@ -298,7 +294,7 @@ def _check_part(parts_dir: Path, spec: PartSpec) -> str | None:
         diff = ", ".join(f"{k} {got[k]!r} (expected {v!r})" for k, v in want.items() if got[k] != v)
         return f"manifest entry does not match the plan: {diff}"
     if size != entry.get("bytes"):
-        return f"truncated or changed: {size} bytes, the manifest recorded {entry.get('bytes')}"
+        return f"truncated or replaced: {size} bytes, the manifest recorded {entry.get('bytes')}"
     if file_sha256(path) != entry.get("sha256"):
         return "content hash differs from the manifest (changed or copied)"
     try:

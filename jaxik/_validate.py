@@ -128,8 +128,8 @@ def check_nondecreasing(name: str, x: Any) -> None:
     if np.any(d < 0):
         i = np.argwhere(d < 0)[0]
         at = tuple(int(v) for v in i)
-        raise ValueError(f"{name} must be non-decreasing, got {arr[at[:-1] + (at[-1],)]!r} then "
-                         f"{arr[at[:-1] + (at[-1] + 1,)]!r} at index {at[-1]}")
+        raise ValueError(f"{name} must be non-decreasing, got {arr[at].item()!r} then "
+                         f"{arr[at[:-1] + (at[-1] + 1,)].item()!r} at index {at[-1]}")
 
 
 def check_uint32(name: str, x: Any) -> np.ndarray:
