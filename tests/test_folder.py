@@ -91,7 +91,7 @@ def test_check_out_refuses_an_unwritable_folder(tmp_path):
 HOLDER = textwrap.dedent("""
     import importlib.util, sys, time
     spec = importlib.util.spec_from_file_location("_folder", sys.argv[2])
-    folder = importlib.util.module_from_spec(spec)
+    folder = sys.modules["_folder"] = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(folder)
     with folder.lock_folder(sys.argv[1]):
         print("locked", flush=True)
