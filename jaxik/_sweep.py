@@ -49,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from ._folder import count_settings
 from ._families import FAMILIES, Orientation, family_from_name
 from ._params import ArmParams, DriveParams, GeneratorParams, MetricParams, Settings
 
@@ -85,6 +86,11 @@ SECTION_KEYS = {"family", "families", "group", "grid", "random", "settings"}
 GROUP_KEYS = {"label", "grid", "random"}
 RANDOM_KEYS = {"dist", "low", "high", "count"}
 INDICATOR_NAMES = ("J1", "J2", "J3", "J4", "J5", "J6")
+# Settings are expanded into Python dicts and Settings (measured < 4 KB each, see
+# jaxik._folder.SETTING_BYTES): 10**6 of them stay within a few GB.
+MAX_SETTINGS = 10**6
+# The kernel counts steps in int32.
+MAX_STEPS = 2**31 - 1
 
 
 @dataclass(frozen=True)
@@ -213,7 +219,7 @@ def _family(file: str, where: str, table: Any):
         raise SweepError(f"{file}: {where} must be a table with a 'name' (one of {list(FAMILIES)})")
     params = dict(table)
     name = params.pop("name")
-    if name not in FAMILIES:
+    if not isinstance(name, str) or name not in FAMILIES:
         raise SweepError(f"{file}: {where}.name = {name!r}: unknown family{_suggest(str(name), FAMILIES)}; known: {', '.join(FAMILIES)}")
     known = {f.name for f in fields(FAMILIES[name])}
     for k in params:
@@ -228,7 +234,7 @@ def _family(file: str, where: str, table: Any):
                 _unknown(file, where + ".orientation.", k, ok)
     try:
         return family_from_name(name, **params)
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, OverflowError) as e:
         raise SweepError(f"{file}: {where}: {e}") from None
 
 
@@ -241,6 +247,10 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
     for key in doc:
         if key not in RUN_KEYS and key not in SECTION_KEYS and key not in SETTING_KEYS:
             _unknown(file, "", key, set(RUN_KEYS) | SECTION_KEYS | set(SETTING_KEYS))
+    # Refuse a grid too large to expand before a single axis is drawn or multiplied.
+    n_settings = count_settings(doc)
+    if n_settings > MAX_SETTINGS:
+        raise SweepError(f"{file}: the grid and random axes expand to {n_settings:,} settings; at most {MAX_SETTINGS:,}")
     run = {k: doc[k] for k in RUN_KEYS if k in doc}
     for k, v in (overrides or {}).items():
         if v is not None:
@@ -269,9 +279,12 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
         duration = float(run.get("duration", 30.0))
         if not (math.isfinite(duration) and duration > 0):
             raise SweepError(f"{file}: duration = {duration!r}: must be > 0")
-        steps = int(round(duration / dt)) + 1
-    if steps < 2:
-        raise SweepError(f"{file}: steps = {steps!r}: T must be >= 2")
+        ratio = duration / dt
+        if not ratio < MAX_STEPS:  # also catches inf: round() would overflow
+            raise SweepError(f"{file}: duration = {duration!r} / dt = {dt!r}: more than {MAX_STEPS:,} steps")
+        steps = int(round(ratio)) + 1
+    if not 2 <= steps <= MAX_STEPS:
+        raise SweepError(f"{file}: steps = {steps!r}: T must lie in [2, {MAX_STEPS:,}]")
     dtype = run.get("dtype", "float32")
     if dtype not in ("float32", "float64"):
         raise SweepError(f"{file}: dtype = {dtype!r}: must be \"float32\" or \"float64\"")
@@ -295,9 +308,9 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
         raise SweepError(f"{file}: families: each family may appear once, got {names}")
 
     rng = np.random.default_rng(seed)
-    base_table = dict(doc.get("settings", {}))
+    base_table = doc.get("settings", {})
     if not isinstance(base_table, dict):
-        raise SweepError(f"{file}: settings must be a table")
+        raise SweepError(f"{file}: settings = {base_table!r}: must be a table")
     for k in base_table:
         if k not in SETTING_KEYS:
             _unknown(file, "settings.", k, SETTING_KEYS)
@@ -333,7 +346,11 @@ def load_sweep(path, overrides: dict | None = None) -> Sweep:
     p = FsPath(path)
     if not p.is_file():
         raise SweepError(f"{path}: no such sweep file")
-    return parse_sweep(p.read_text(), str(p), overrides)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise SweepError(f"{path}: not UTF-8 text (byte {e.object[e.start]:#04x} at offset {e.start})") from None
+    return parse_sweep(text, str(p), overrides)
 
 
 def to_settings(s: dict) -> Settings:
