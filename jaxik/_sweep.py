@@ -222,6 +222,12 @@ def _family(file: str, where: str, table: Any):
     if not isinstance(name, str) or name not in FAMILIES:
         raise SweepError(f"{file}: {where}.name = {name!r}: unknown family{_suggest(str(name), FAMILIES)}; known: {', '.join(FAMILIES)}")
     known = {f.name for f in fields(FAMILIES[name])}
+    for k, v in params.items():  # numbers only: strings and booleans are refused, not coerced
+        items = v if isinstance(v, list) else [v]
+        if k != "orientation" and any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in items):
+            raise SweepError(f"{file}: {where}.{k} = {v!r}: must be a number or a [low, high] pair of numbers")
+        if k in ("segments", "waypoints") and not isinstance(v, int):
+            raise SweepError(f"{file}: {where}.{k} = {v!r}: must be an integer")
     for k in params:
         if k not in known:
             _unknown(file, where + ".", k, known)
@@ -229,9 +235,11 @@ def _family(file: str, where: str, table: Any):
         ok = {f.name for f in fields(Orientation)}
         if not isinstance(params["orientation"], dict):
             raise SweepError(f"{file}: {where}.orientation must be a table")
-        for k in params["orientation"]:
+        for k, v in params["orientation"].items():
             if k not in ok:
                 _unknown(file, where + ".orientation.", k, ok)
+            if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in (v if isinstance(v, list) else [v])):
+                raise SweepError(f"{file}: {where}.orientation.{k} = {v!r}: must be a number or a [low, high] pair")
     try:
         return family_from_name(name, **params)
     except (TypeError, ValueError, OverflowError) as e:
@@ -263,11 +271,13 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
     stem = FsPath(file).stem if file != "<sweep>" else "sweep"
     name = run.get("name", stem)
     seed = run.get("seed", 0)
-    if seed < 0:
-        raise SweepError(f"{file}: seed = {seed!r}: must be >= 0")
+    if not 0 <= seed < 2**32:
+        raise SweepError(f"{file}: seed = {seed!r}: must lie in [0, 2**32)")
     trajectories = run.get("trajectories", 256)
     if trajectories < 1:
         raise SweepError(f"{file}: trajectories = {trajectories!r}: must be >= 1 (an empty batch runs nothing)")
+    if trajectories > 2**31 - 1:
+        raise SweepError(f"{file}: trajectories = {trajectories!r}: must be <= 2**31 - 1 (ids are int32)")
     dt = float(run.get("dt", 0.01))
     if not (math.isfinite(dt) and dt > 0):
         raise SweepError(f"{file}: dt = {dt!r}: must be > 0")
@@ -283,8 +293,10 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
         if not ratio < MAX_STEPS:  # also catches inf: round() would overflow
             raise SweepError(f"{file}: duration = {duration!r} / dt = {dt!r}: more than {MAX_STEPS:,} steps")
         steps = int(round(ratio)) + 1
-    if not 2 <= steps <= MAX_STEPS:
-        raise SweepError(f"{file}: steps = {steps!r}: T must lie in [2, {MAX_STEPS:,}]")
+    if steps < 2:
+        raise SweepError(f"{file}: steps = {steps!r}: T must be >= 2")
+    if steps > MAX_STEPS:
+        raise SweepError(f"{file}: steps = {steps!r}: T must be <= {MAX_STEPS:,} (steps are counted in int32)")
     dtype = run.get("dtype", "float32")
     if dtype not in ("float32", "float64"):
         raise SweepError(f"{file}: dtype = {dtype!r}: must be \"float32\" or \"float64\"")
@@ -330,9 +342,14 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
             raise SweepError(f"{file}: {prefix or 'group'} must be a table")
         fixed, axes = _axes(file, prefix, g, rng)
         label = g.get("label", f"group {gi}") if "group" in doc else ""
+        if not isinstance(label, str):
+            raise SweepError(f"{file}: {prefix}label = {label!r}: must be a string")
         keys = [k for k, _ in axes]
         if len(set(keys)) != len(keys):
             raise SweepError(f"{file}: {prefix}: axis given twice among {keys}")
+        both = sorted(set(keys) & set(fixed))
+        if both:
+            raise SweepError(f"{file}: {prefix}{both[0]} is given both as a fixed value and as an axis")
         for combo in itertools.product(*[v for _, v in axes]):
             s = {**base, **fixed, **dict(zip(keys, combo)), "label": label}
             settings.append(s)

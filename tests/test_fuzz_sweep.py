@@ -90,90 +90,142 @@ values = st.recursive(scalars, lambda inner: st.one_of(st.lists(inner, max_size=
                                                        st.dictionaries(text, inner, max_size=3)), max_leaves=6)
 
 SETTING_NAMES = sorted(SETTING_KEYS)
-FAMILY_KEYS = ["name", "segments", "length", "y0", "x0", "z0", "heading", "loop", "orientation", "waypoints",
-               "start_x", "x", "y", "z", "bogus"]
+FLOAT_SETTINGS = [k for k in SETTING_NAMES if SETTING_KEYS[k][0] == "float"]
+hostile = st.one_of(values, st.sampled_from([10**9, 10**12, 2**64, -(2**63), 1e39, -1e39, math.inf, math.nan, -1, 0,
+                                             True, "1.0", [], {}, [[1.0]], Raw("1979-05-27")]))
 
 
-def _small_list(elem):
-    return st.lists(elem, min_size=0, max_size=3)
-
-
-def setting_value(key: str):
-    spec = SETTING_KEYS[key]
-    if spec[0] == "method":
-        good = st.sampled_from(["fixed", "relay"])
-    elif spec[0] == "indicators":
-        good = st.lists(st.sampled_from(["J1", "J2", "J3", "J4", "J5", "J6", "J7"]), max_size=3)
-    else:
-        good = st.floats(0.0, 2.0)
-    return st.one_of(good, good, values)
-
-
-random_axis = st.dictionaries(st.sampled_from(sorted(RANDOM_KEYS) + ["bogus"]), st.one_of(
-    st.sampled_from(["uniform", "loguniform"]), st.floats(0.0, 1.0), st.integers(-2, 4),
-    st.sampled_from([10**9, 10**12, 2**64]), values), max_size=5)
+def good_setting(key: str):
+    """A value the parser should accept for setting ``key``."""
+    kind = SETTING_KEYS[key][0]
+    if kind == "method":
+        return st.sampled_from(["fixed", "relay"])
+    if kind == "indicators":
+        return st.lists(st.sampled_from(["J1", "J2", "J3", "J4", "J5", "J6"]), min_size=1, max_size=3)
+    return st.floats(0.01, 1.0)
 
 
 @st.composite
-def group(draw, with_label: bool):
+def good_group(draw, with_label: bool):
     g = {}
     for k in draw(st.lists(st.sampled_from(SETTING_NAMES), max_size=3, unique=True)):
-        g[k] = draw(setting_value(k))
-    if draw(st.booleans()):
-        axes = draw(st.lists(st.sampled_from(SETTING_NAMES), max_size=3, unique=True))
-        g["grid"] = {k: draw(st.one_of(_small_list(setting_value(k)), setting_value(k))) for k in axes}
-    if draw(st.booleans()):
-        axes = draw(st.lists(st.sampled_from(SETTING_NAMES[:12]), max_size=2, unique=True))
-        g["random"] = {k: draw(st.one_of(random_axis, values)) for k in axes}
+        g[k] = draw(good_setting(k))
+    free = [k for k in SETTING_NAMES if k not in g]
+    axes = draw(st.lists(st.sampled_from(free), max_size=3, unique=True))
+    grid = [k for k in axes if draw(st.booleans()) or SETTING_KEYS[k][0] != "float"]
+    if grid:
+        g["grid"] = {k: draw(st.lists(good_setting(k), min_size=1, max_size=3)) for k in grid}
+    rand = [k for k in axes if k not in grid]
+    if rand:
+        g["random"] = {}
+        for k in rand:
+            lo, hi = sorted(draw(st.tuples(st.floats(0.01, 1.0), st.floats(0.01, 1.0))))
+            g["random"][k] = {"dist": draw(st.sampled_from(["uniform", "loguniform"])), "low": lo, "high": hi,
+                              "count": draw(st.integers(1, 3))}
     if with_label and draw(st.booleans()):
-        g["label"] = draw(st.one_of(text, values))
-    if draw(st.integers(0, 5)) == 0:
-        g[draw(text)] = draw(values)  # an unknown key
+        g["label"] = draw(text)
     return g
 
 
+def _pair(lo, hi):
+    return st.tuples(st.floats(lo, hi), st.floats(lo, hi)).map(lambda p: sorted(p))
+
+
 @st.composite
-def family(draw):
-    f = {}
-    if draw(st.integers(0, 6)):
-        f["name"] = draw(st.one_of(st.sampled_from(["seed_like", "spline", "paper"]), values))
-    for k in draw(st.lists(st.sampled_from(FAMILY_KEYS[1:]), max_size=3, unique=True)):
-        if k == "orientation":
-            f[k] = draw(st.one_of(st.dictionaries(st.sampled_from(["probability", "start", "angle", "span", "bogus"]),
-                                                  st.one_of(st.floats(-0.5, 1.5), values), max_size=3), values))
-        else:
-            f[k] = draw(st.one_of(st.floats(0.0, 10.0), st.lists(st.floats(0.0, 10.0), max_size=3),
-                                  st.integers(-1, 20), values))
+def good_family(draw):
+    name = draw(st.sampled_from(["seed_like", "spline", "paper"]))
+    f = {"name": name}
+    if name == "seed_like":
+        opts = {"segments": st.integers(1, 9), "length": _pair(0.5, 6.0), "y0": _pair(0.9, 1.3),
+                "x0": _pair(-0.6, 0.2), "z0": _pair(0.1, 0.6), "heading": _pair(-0.4, 0.4), "loop": st.floats(0, 1)}
+    elif name == "spline":
+        opts = {"waypoints": st.integers(2, 6), "start_x": _pair(-0.5, 0.3), "x": _pair(-0.6, 2.6),
+                "y": _pair(0.9, 1.3), "z": _pair(0.1, 0.8)}
+    else:
+        opts = {}
+    for k in draw(st.lists(st.sampled_from(sorted(opts)), max_size=3, unique=True)) if opts else ():
+        f[k] = draw(opts[k])
+    if name != "paper" and draw(st.booleans()):
+        f["orientation"] = {"probability": draw(st.floats(0, 1)), "angle": draw(_pair(0.1, 1.0)),
+                            "start": draw(_pair(0.0, 0.7)), "span": draw(_pair(0.05, 0.3))}
     return f
 
 
-run_value = {
-    "name": st.one_of(st.sampled_from(["x", "../../tmp/evil", "/abs", "a/b", "a\nb", "a\0b", "x" * 300]), text, values),
-    "seed": st.one_of(st.integers(-5, 5), st.sampled_from([2**32, 2**64, -(2**63)]), values),
-    "trajectories": st.one_of(st.integers(-2, 8), st.sampled_from([10**12, 2**63 - 1]), values),
-    "steps": st.one_of(st.integers(-2, 50), st.sampled_from([2**63 - 1, 10**30]), values),
-    "dt": st.one_of(st.floats(1e-3, 1.0), st.sampled_from([1e-320, 1e308, 0.0, -1.0]), values),
-    "duration": st.one_of(st.floats(0.0, 60.0), st.sampled_from([1e308, 1e-320, math.inf]), values),
-    "chunk_size": st.one_of(st.integers(-1, 64), st.sampled_from([2**63 - 1]), values),
-}
+@st.composite
+def good_documents(draw):
+    """A sweep the parser should accept."""
+    doc = {}
+    opts = {"name": st.sampled_from(["fuzz", "relay grid"]), "description": text, "seed": st.integers(0, 2**32 - 1),
+            "trajectories": st.integers(1, 8), "dtype": st.sampled_from(["float32", "float64"]),
+            "chunk_size": st.integers(1, 64), "worst": st.integers(0, 5), "dt": st.floats(0.005, 0.1)}
+    for k in draw(st.lists(st.sampled_from(sorted(opts)), max_size=4, unique=True)):
+        doc[k] = draw(opts[k])
+    which = draw(st.integers(0, 2))
+    if which == 1:
+        doc["steps"] = draw(st.integers(2, 50))
+    elif which == 2:
+        doc["duration"] = draw(st.floats(0.05, 1.0))
+    fams = draw(st.lists(good_family(), min_size=0, max_size=3, unique_by=lambda f: f["name"]))
+    if len(fams) == 1 and draw(st.booleans()):
+        doc["family"] = fams[0]
+    elif fams:
+        doc["families"] = fams
+    if draw(st.booleans()):
+        doc["settings"] = {k: draw(good_setting(k)) for k in draw(st.lists(st.sampled_from(SETTING_NAMES), max_size=2, unique=True))}
+    if draw(st.booleans()):
+        doc["group"] = draw(st.lists(good_group(True), min_size=1, max_size=3))
+    else:
+        doc.update(draw(good_group(False)))
+    return doc
+
+
+def _paths(v, at=()):
+    """Every (path, value) inside a document, tables and arrays included."""
+    yield at, v
+    if isinstance(v, dict):
+        for k, x in v.items():
+            yield from _paths(x, at + (k,))
+    elif isinstance(v, list):
+        for i, x in enumerate(v):
+            yield from _paths(x, at + (i,))
+
+
+def _set(doc, path, value):
+    node = doc
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = value
 
 
 @st.composite
 def documents(draw):
-    doc = {}
-    for k in draw(st.lists(st.sampled_from(sorted(RUN_KEYS)), max_size=5, unique=True)):
-        doc[k] = draw(run_value.get(k, values))
-    shape = draw(st.integers(0, 4))
-    if shape == 1:
-        doc["family"] = draw(st.one_of(family(), values))
-    elif shape == 2:
-        doc["families"] = draw(st.one_of(st.lists(family(), max_size=3), values))
-    if draw(st.booleans()):
-        doc["settings"] = draw(st.one_of(group(False), values))
-    if draw(st.booleans()):
-        doc["group"] = draw(st.one_of(st.lists(group(True), max_size=3), values))
-    else:
-        doc.update(draw(group(False)))
+    """A good sweep with 0 to 3 hostile edits: a value replaced by a hostile one, an
+    unknown or duplicated key added, or a key removed. Most documents then fail one
+    check deep inside the parser, which is where crashes hide."""
+    doc = draw(good_documents())
+    for _ in range(draw(st.integers(0, 3))):
+        paths = [p for p, _ in _paths(doc) if p]
+        op = draw(st.integers(0, 4))
+        if op <= 1 and paths:
+            _set(doc, draw(st.sampled_from(paths)), draw(hostile))
+        elif op == 2:
+            tables = [p for p, v in _paths(doc) if isinstance(v, dict)]
+            where = draw(st.sampled_from(tables))
+            node = doc
+            for k in where:
+                node = node[k]
+            node[draw(st.one_of(st.sampled_from(SETTING_NAMES + sorted(RUN_KEYS) + ["grid", "random", "group",
+                                                                                    "family", "label"]), text))] = draw(
+                st.one_of(hostile, good_setting(draw(st.sampled_from(SETTING_NAMES)))))
+        elif op == 3 and paths:
+            p = draw(st.sampled_from(paths))
+            node = doc
+            for k in p[:-1]:
+                node = node[k]
+            del node[p[-1]]
+        else:  # a run-level key with a hostile value
+            doc[draw(st.sampled_from(sorted(RUN_KEYS)))] = draw(st.one_of(hostile, st.sampled_from(
+                [2**31, 2**32, 10**12, 1e308, 1e-320, 5e-324, -0.0])))
     return doc
 
 
@@ -222,6 +274,80 @@ def test_sweep_files_of_any_bytes_load_or_are_refused_in_one_line(sweep_dir, jun
     check_outcome(lambda: jaxik.load_sweep(f))
 
 
+def accepted_problems(sw) -> list[str]:
+    """What an accepted sweep holds that it should not (issue 10, items 5 and 8): each an
+    input the parser should have refused rather than coerced."""
+    import dataclasses
+
+    bad = []
+    if not 0 <= sw.seed < 2**32:
+        bad.append(f"seed {sw.seed} outside [0, 2**32)")
+    if not 1 <= sw.trajectories <= 2**31 - 1:
+        bad.append(f"trajectories {sw.trajectories} beyond the int32 ids")
+    for st_ in sw.settings:
+        if not isinstance(st_.get("label", ""), str):
+            bad.append(f"label {st_['label']!r} is not a string")
+    for fam in sw.families:
+        for f in dataclasses.fields(fam):
+            v = getattr(fam, f.name)
+            leaves = dataclasses.astuple(v) if dataclasses.is_dataclass(v) else v if isinstance(v, tuple) else (v,)
+            for x in leaves:
+                for y in (x if isinstance(x, tuple) else (x,)):
+                    if isinstance(y, (bool, str)) or not isinstance(y, (int, float)):
+                        bad.append(f"{fam.name}.{f.name} holds {y!r}, not a number")
+                    elif not math.isfinite(y):
+                        bad.append(f"{fam.name}.{f.name} holds {y!r}")
+            if f.name in ("segments", "waypoints") and (isinstance(v, bool) or not isinstance(v, int)):
+                bad.append(f"{fam.name}.{f.name} = {v!r} is not an integer")
+            if f.name == "orientation" and not all(0.0 <= float(x) <= 1.0 for x in v.start):
+                bad.append(f"{fam.name}.orientation.start = {v.start!r} beyond [0, 1]")
+    return bad
+
+
+@pytest.mark.xfail(strict=False, reason="the current parser coerces these; the new parser (issue 8/10) refuses them")
+@FUZZ
+@given(documents())
+def test_accepted_sweeps_hold_only_valid_values(doc):
+    try:
+        sw = jaxik.parse_sweep(dumps(doc), "fuzz.toml")
+    except SweepError:
+        return
+    assert accepted_problems(sw) == []
+
+
+# Inputs the parser must refuse (not coerce). Those the current parser accepts are
+# marked; the new schema-based parser is to refuse them all.
+ACCEPTED_TODAY = pytest.mark.xfail(strict=False, reason="accepted by the current parser (issue 10, items 5 and 8)")
+
+
+@pytest.mark.parametrize("src", [
+    "seed = -1\n",
+    "seed = 4294967296\n",
+    "trajectories = 1_000_000_000_000\n",
+    "[[group]]\nlabel = [1, 2]\n",
+    "[[group]]\nlabel = 1979-05-27\n",
+    "[[group]]\nlabel = 'a'\n[[group]]\nlabel = 2\n",
+    "[family]\nname = 'seed_like'\nlength = ['1', '2']\n",
+    "[family]\nname = 'seed_like'\nlength = [true, 2.0]\n",
+    "[family]\nname = 'spline'\nwaypoints = 2.5\n",
+    "[family]\nname = 'seed_like'\nsegments = true\n",
+    pytest.param("[family]\nname = 'seed_like'\norientation = {start = [0.5, 2.0]}\n", marks=ACCEPTED_TODAY),
+    pytest.param("[family]\nname = 'seed_like'\nlength = [1.0, 1e39]\n", marks=ACCEPTED_TODAY),
+    "[family]\nname = 'seed_like'\nlength = [1.0, inf]\n",
+    "J_th = 0.9\n[grid]\nJ_th = [0.8, 0.9]\n",
+    "[grid]\nJ_th = [0.8]\n[random]\nJ_th = {low = 0.1, high = 0.2, count = 2}\n",
+    "[random]\ndq7 = {low = 0.01, high = 0.1, count = 1_000_000_000}\n",
+    "duration = 1e308\ndt = 1e-300\n",
+    "steps = 1_000_000_000_000\n",
+    "[family]\nname = []\n",
+    "settings = 3\n",
+])
+def test_invalid_inputs_are_refused(src):
+    with pytest.raises(SweepError) as e:
+        jaxik.parse_sweep(src, "fuzz.toml")
+    assert str(e.value).startswith("fuzz.toml: ") and "\n" not in str(e.value)
+
+
 # Cases the random search found once, kept so that each class stays covered every run.
 @pytest.mark.parametrize("src", [
     "settings = 3\n",  # settings that are not a table
@@ -248,6 +374,7 @@ def test_sweep_files_of_any_bytes_load_or_are_refused_in_one_line(sweep_dir, jun
     "J_th = 0.9\n[grid]\nJ_th = [0.8, 0.9]\n",  # a fixed key and a grid axis of the same name
     "[[group]]\nmethod = 'fixed'\n[group.grid]\nmethod = ['relay']\n",
     "[grid]\nindicators = [['J1'], 'J2']\n",
+    "[family]\nname = 'seed_like'\norientation = {probability = '0.5'}\n",
 ])
 def test_found_cases_parse_or_are_refused_in_one_line(src):
     check_outcome(lambda: jaxik.parse_sweep(src, "fuzz.toml"))
