@@ -25,12 +25,14 @@ from jaxik._folder import count_settings
 from jaxik._sweep import RANDOM_KEYS, RUN_KEYS, SETTING_KEYS
 
 # JAXIK_FUZZ_EXAMPLES=5000 searches deeper (by hand); the suite's default stays small.
+# derandomize: the suite runs the same examples every time (no flaky CI); a deeper
+# search by hand finds new ones.
 FUZZ = settings(max_examples=int(os.environ.get("JAXIK_FUZZ_EXAMPLES", 150)), deadline=None,
-                suppress_health_check=[HealthCheck.too_slow])
+                derandomize="JAXIK_FUZZ_EXAMPLES" not in os.environ, suppress_health_check=[HealthCheck.too_slow])
 
 
 # ---------------------------------------------------------------- a small TOML writer
-_BARE = re.compile(r"^[A-Za-z0-9_-]+$")
+_BARE = re.compile(r"[A-Za-z0-9_-]+")
 _ESC = {'"': '\\"', "\\": "\\\\", "\n": "\\n", "\t": "\\t", "\r": "\\r", "\b": "\\b", "\f": "\\f"}
 
 
@@ -44,7 +46,7 @@ def _str(s: str) -> str:
 
 
 def _key(k: str) -> str:
-    return k if _BARE.match(k) else _str(k)
+    return k if _BARE.fullmatch(k) else _str(k)
 
 
 def dumps_value(v) -> str:
@@ -304,7 +306,6 @@ def accepted_problems(sw) -> list[str]:
     return bad
 
 
-@pytest.mark.xfail(strict=False, reason="the current parser coerces these; the new parser (issue 8/10) refuses them")
 @FUZZ
 @given(documents())
 def test_accepted_sweeps_hold_only_valid_values(doc):
