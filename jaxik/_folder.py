@@ -168,7 +168,8 @@ def check_reuse(out, *, force: bool = False, resume: bool = False) -> str:
     if force and resume:
         raise FolderError("--force and --resume exclude each other")
     exists = out.is_dir()
-    empty = not exists or not any(out.iterdir())
+    # A lock file alone is what a run leaves when it dies right after taking the lock.
+    empty = not exists or all(p.name == LOCK for p in out.iterdir())
     if resume:
         if not exists:
             raise FolderError(f"--resume {out}: no such folder")
@@ -214,6 +215,25 @@ def lock_folder(out) -> Iterator[Path]:
         yield out
     finally:
         os.close(fd)  # closing the last descriptor releases the flock
+
+
+@contextlib.contextmanager
+def claim_folder(out, *, force: bool = False, resume: bool = False, flag: str = "--out") -> Iterator[str]:
+    """The whole claim on a run folder, for the block: checks, lock, marker.
+
+    In order: :func:`check_out` (a usable path), :func:`check_reuse` (before anything is
+    created, so a foreign folder is left exactly as it was), :func:`lock_folder`, the
+    same check again under the lock (another run may have finished in between), and
+    the marker for a new or replaced folder. Yields ``"new"``, ``"replace"`` or
+    ``"resume"``; the caller then clears its own outputs (``"replace"``) and writes.
+    """
+    out = check_out(out, "--resume" if resume else flag)
+    check_reuse(out, force=force, resume=resume)
+    with lock_folder(out):
+        mode = check_reuse(out, force=force, resume=resume)
+        if mode != "resume":
+            write_marker(out)
+        yield mode
 
 
 # ---------------------------------------------------------------- the parts manifest

@@ -158,6 +158,33 @@ def test_force_and_resume_need_jaxiks_marker(tmp_path):
         fo.check_reuse(ours)
 
 
+def test_claim_folder_checks_locks_and_marks(tmp_path):
+    out = tmp_path / "run"
+    with fo.claim_folder(out) as mode:
+        assert mode == "new" and fo.is_jaxik_folder(out)
+        with pytest.raises(fo.LockedError):
+            with fo.claim_folder(out, resume=True):
+                pass
+        (out / "runs.parquet").write_text("rows")
+    with pytest.raises(fo.FolderError, match="pass --force"):  # finished: a plain rerun is refused
+        with fo.claim_folder(out):
+            pass
+    with fo.claim_folder(out, force=True) as mode:
+        assert mode == "replace"
+    with fo.claim_folder(out, resume=True) as mode:
+        assert mode == "resume"
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("keep")
+    with pytest.raises(fo.FolderError, match="not written by jaxik"):
+        with fo.claim_folder(foreign, force=True):
+            pass
+    assert _tree(foreign) == {"notes.txt": b"keep"}
+    with pytest.raises(fo.FolderError, match="--resume .*inside /proc"):
+        with fo.claim_folder("/proc/run", resume=True):
+            pass
+
+
 # ---------------------------------------------------------------- parts manifest
 N_ROWS, CHUNK = 10, 4  # parts of rows 0-3, 4-7, 8-9 for each family
 
