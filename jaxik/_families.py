@@ -21,7 +21,7 @@ from ._paths import Excursion, Path, constant_orientation, planar_path, spline_p
 Range = tuple[float, float]
 
 
-def _check_range(family: str, name: str, value, lo=None, positive=False):
+def _check_range(family: str, name: str, value, lo=None, positive=False, hi=None):
     try:
         a, b = (float(v) for v in value)
     except (TypeError, ValueError):
@@ -30,6 +30,8 @@ def _check_range(family: str, name: str, value, lo=None, positive=False):
         raise ValueError(f"{family}.{name} must be a finite (low, high) pair with low <= high, got {value!r}")
     if lo is not None and a < lo:
         raise ValueError(f"{family}.{name} must be >= {lo}, got {value!r}")
+    if hi is not None and b > hi:
+        raise ValueError(f"{family}.{name} must be <= {hi}, got {value!r}")
     if positive and a <= 0:
         raise ValueError(f"{family}.{name} must be > 0, got {value!r}")
 
@@ -61,7 +63,7 @@ class Orientation:
         if not (0.0 <= float(self.probability) <= 1.0):
             raise ValueError(f"orientation.probability must lie in [0, 1], got {self.probability!r}")
         _check_range("orientation", "angle", self.angle)
-        _check_range("orientation", "start", self.start, lo=0.0)
+        _check_range("orientation", "start", self.start, lo=0.0, hi=1.0)  # a fraction of the path
         _check_range("orientation", "span", self.span, positive=True)
 
     n_draws = 6

@@ -246,6 +246,21 @@ def _family(file: str, where: str, table: Any):
         raise SweepError(f"{file}: {where}: {e}") from None
 
 
+def _check_float32(file: str, items) -> None:
+    """Refuse numbers that float32 cannot hold (families' parameters, setting values)."""
+    big = float(np.finfo(np.float32).max)
+    for item in items:
+        pairs = item.items() if isinstance(item, dict) else (
+            (f"{item.name}.{f.name}", getattr(item, f.name)) for f in fields(item))
+        for key, v in pairs:
+            flat = list(v.__dict__.values()) if hasattr(v, "__dataclass_fields__") else v if isinstance(v, tuple) else [v]
+            for x in flat:
+                for y in x if isinstance(x, tuple) else (x,):
+                    if isinstance(y, (int, float)) and not isinstance(y, bool) and abs(y) > big:
+                        raise SweepError(f"{file}: {key} = {v!r}: beyond float32 (|x| <= {big:.4g}); "
+                                         "use dtype = \"float64\" or a smaller value")
+
+
 def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None) -> Sweep:
     """Validate a sweep's TOML text (plus CLI ``overrides`` of run-level keys)."""
     try:
@@ -319,6 +334,8 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
     if len(set(names)) != len(names):
         raise SweepError(f"{file}: families: each family may appear once, got {names}")
 
+    if dtype == "float32":  # a value that is finite here must not become inf in the kernel
+        _check_float32(file, fams)
     rng = np.random.default_rng(seed)
     base_table = doc.get("settings", {})
     if not isinstance(base_table, dict):
@@ -353,6 +370,8 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
         for combo in itertools.product(*[v for _, v in axes]):
             s = {**base, **fixed, **dict(zip(keys, combo)), "label": label}
             settings.append(s)
+    if dtype == "float32":
+        _check_float32(file, settings)
     return Sweep(name=name, description=str(run.get("description", "")), seed=seed, trajectories=trajectories,
                  dt=dt, steps=steps, dtype=dtype, chunk_size=chunk, worst=worst, families=fams,
                  settings=tuple(settings), source=text, path=file)

@@ -316,9 +316,7 @@ def test_accepted_sweeps_hold_only_valid_values(doc):
     assert accepted_problems(sw) == []
 
 
-# Inputs the parser must refuse (not coerce). Those the current parser accepts are
-# marked; the new schema-based parser is to refuse them all.
-ACCEPTED_TODAY = pytest.mark.xfail(strict=False, reason="accepted by the current parser (issue 10, items 5 and 8)")
+# Inputs the parser must refuse rather than coerce (each class the fuzzing or issue 10 found).
 
 
 @pytest.mark.parametrize("src", [
@@ -332,8 +330,8 @@ ACCEPTED_TODAY = pytest.mark.xfail(strict=False, reason="accepted by the current
     "[family]\nname = 'seed_like'\nlength = [true, 2.0]\n",
     "[family]\nname = 'spline'\nwaypoints = 2.5\n",
     "[family]\nname = 'seed_like'\nsegments = true\n",
-    pytest.param("[family]\nname = 'seed_like'\norientation = {start = [0.5, 2.0]}\n", marks=ACCEPTED_TODAY),
-    pytest.param("[family]\nname = 'seed_like'\nlength = [1.0, 1e39]\n", marks=ACCEPTED_TODAY),
+    "[family]\nname = 'seed_like'\norientation = {start = [0.5, 2.0]}\n",
+    "[family]\nname = 'seed_like'\nlength = [1.0, 1e39]\n",
     "[family]\nname = 'seed_like'\nlength = [1.0, inf]\n",
     "J_th = 0.9\n[grid]\nJ_th = [0.8, 0.9]\n",
     "[grid]\nJ_th = [0.8]\n[random]\nJ_th = {low = 0.1, high = 0.2, count = 2}\n",
@@ -342,6 +340,9 @@ ACCEPTED_TODAY = pytest.mark.xfail(strict=False, reason="accepted by the current
     "steps = 1_000_000_000_000\n",
     "[family]\nname = []\n",
     "settings = 3\n",
+    "tool_speed = 1e39\n",
+    "[grid]\nq7_dot = [0.1, 1e39]\n",
+    "[family]\nname = 'seed_like'\norientation = {angle = [0.1, 1e39]}\n",
 ])
 def test_invalid_inputs_are_refused(src):
     with pytest.raises(SweepError) as e:
