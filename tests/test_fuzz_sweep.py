@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 import jaxik
 from jaxik import SweepError
 from jaxik._folder import count_settings
-from jaxik._sweep import RANDOM_KEYS, RUN_KEYS, SETTING_KEYS
+from jaxik._sweep import RUN_KEYS, SETTING_KEYS
 
 # JAXIK_FUZZ_EXAMPLES=5000 searches deeper (by hand); the suite's default stays small.
 # derandomize: the suite runs the same examples every time (no flaky CI); a deeper
