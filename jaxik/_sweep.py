@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from ._folder import count_settings
+from ._folder import check_name, count_settings
 from ._families import FAMILIES, Orientation, family_from_name
 from ._params import ArmParams, DriveParams, GeneratorParams, MetricParams, Settings
 
@@ -285,6 +285,10 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
             raise SweepError(f"{file}: {k} = {v!r}: must be {'a number' if typ is float else 'an integer' if typ is int else 'a string'}")
     stem = FsPath(file).stem if file != "<sweep>" else "sweep"
     name = run.get("name", stem)
+    try:  # the name becomes a folder under runs/: one safe path component
+        check_name(name, "name")
+    except ValueError as e:
+        raise SweepError(f"{file}: {e}") from None
     seed = run.get("seed", 0)
     if not 0 <= seed < 2**32:
         raise SweepError(f"{file}: seed = {seed!r}: must lie in [0, 2**32)")
