@@ -167,9 +167,12 @@ def check_reuse(out, *, force: bool = False, resume: bool = False) -> str:
     flag = "--resume" if resume else "--out"
     if force and resume:
         raise FolderError("--force and --resume exclude each other")
-    exists = out.is_dir()
-    # A lock file alone is what a run leaves when it dies right after taking the lock.
-    empty = not exists or all(p.name == LOCK for p in out.iterdir())
+    try:
+        exists = out.is_dir()
+        # A lock file alone is what a run leaves when it dies right after taking the lock.
+        empty = not exists or all(p.name == LOCK for p in out.iterdir())
+    except OSError as e:
+        raise FolderError(f"{flag} {out}: cannot be read ({e.strerror or e})") from None
     if resume:
         if not exists:
             raise FolderError(f"--resume {out}: no such folder")
@@ -197,9 +200,12 @@ def lock_folder(out) -> Iterator[Path]:
     by ``kill -9``.
     """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     path = out / LOCK
-    fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+    except OSError as e:
+        raise FolderError(f"{out}: cannot create the lock file {path} ({e.strerror or e})") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
