@@ -92,7 +92,7 @@ class Orientation:
 
     probability: float = param(0.0, range=closed(0.0, 1.0), doc="probability of an orientation excursion")
     angle: Range = param((0.2, 0.8), kind="interval", unit="rad", doc="turn angle of the excursion")
-    start: Range = param((0.2, 0.6), kind="interval", range=closed(0.0),
+    start: Range = param((0.2, 0.6), kind="interval", range=closed(0.0, 1.0),
                          doc="start of the excursion, fraction of the path")
     span: Range = param((0.1, 0.3), kind="interval", range=above(0.0), doc="span of the excursion, fraction of the path")
 

@@ -49,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from ._folder import check_name, count_settings
 from ._families import FAMILIES, Orientation, family_from_name
 from ._params import DEFAULT_METHOD, Settings
 
@@ -80,6 +81,11 @@ RUN_KEYS = {
 SECTION_KEYS = {"family", "families", "group", "grid", "random", "settings"}
 GROUP_KEYS = {"label", "grid", "random"}
 RANDOM_KEYS = {"dist", "low", "high", "count"}
+# Settings are expanded into Python dicts and Settings (measured < 4 KB each, see
+# jaxik._folder.SETTING_BYTES): 10**6 of them stay within a few GB.
+MAX_SETTINGS = 10**6
+# The kernel counts steps in int32.
+MAX_STEPS = 2**31 - 1
 
 
 @dataclass(frozen=True)
@@ -203,9 +209,15 @@ def _family(file: str, where: str, table: Any):
         raise SweepError(f"{file}: {where} must be a table with a 'name' (one of {list(FAMILIES)})")
     params = dict(table)
     name = params.pop("name")
-    if name not in FAMILIES:
+    if not isinstance(name, str) or name not in FAMILIES:
         raise SweepError(f"{file}: {where}.name = {name!r}: unknown family{_suggest(str(name), FAMILIES)}; known: {', '.join(FAMILIES)}")
     known = {f.name for f in fields(FAMILIES[name])}
+    for k, v in params.items():  # numbers only: strings and booleans are refused, not coerced
+        items = v if isinstance(v, list) else [v]
+        if k != "orientation" and any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in items):
+            raise SweepError(f"{file}: {where}.{k} = {v!r}: must be a number or a [low, high] pair of numbers")
+        if k in ("segments", "waypoints") and not isinstance(v, int):
+            raise SweepError(f"{file}: {where}.{k} = {v!r}: must be an integer")
     for k in params:
         if k not in known:
             _unknown(file, where + ".", k, known)
@@ -213,13 +225,30 @@ def _family(file: str, where: str, table: Any):
         ok = {f.name for f in fields(Orientation)}
         if not isinstance(params["orientation"], dict):
             raise SweepError(f"{file}: {where}.orientation must be a table")
-        for k in params["orientation"]:
+        for k, v in params["orientation"].items():
             if k not in ok:
                 _unknown(file, where + ".orientation.", k, ok)
+            if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in (v if isinstance(v, list) else [v])):
+                raise SweepError(f"{file}: {where}.orientation.{k} = {v!r}: must be a number or a [low, high] pair")
     try:
         return family_from_name(name, **params)
-    except (TypeError, ValueError) as e:
+    except (TypeError, ValueError, OverflowError) as e:
         raise SweepError(f"{file}: {where}: {e}") from None
+
+
+def _check_float32(file: str, items) -> None:
+    """Refuse numbers that float32 cannot hold (families' parameters, setting values)."""
+    big = float(np.finfo(np.float32).max)
+    for item in items:
+        pairs = item.items() if isinstance(item, dict) else (
+            (f"{item.name}.{f.name}", getattr(item, f.name)) for f in fields(item))
+        for key, v in pairs:
+            flat = list(v.__dict__.values()) if hasattr(v, "__dataclass_fields__") else v if isinstance(v, tuple) else [v]
+            for x in flat:
+                for y in x if isinstance(x, tuple) else (x,):
+                    if isinstance(y, (int, float)) and not isinstance(y, bool) and abs(y) > big:
+                        raise SweepError(f"{file}: {key} = {v!r}: beyond float32 (|x| <= {big:.4g}); "
+                                         "use dtype = \"float64\" or a smaller value")
 
 
 def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None) -> Sweep:
@@ -232,6 +261,10 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
     for key in doc:
         if key not in RUN_KEYS and key not in SECTION_KEYS and key not in setting_keys_:
             _unknown(file, "", key, set(RUN_KEYS) | SECTION_KEYS | set(setting_keys_))
+    # Refuse a grid too large to expand before a single axis is drawn or multiplied.
+    n_settings = count_settings(doc)
+    if n_settings > MAX_SETTINGS:
+        raise SweepError(f"{file}: the grid and random axes expand to {n_settings:,} settings; at most {MAX_SETTINGS:,}")
     run = {k: doc[k] for k in RUN_KEYS if k in doc}
     for k, v in (overrides or {}).items():
         if v is not None:
@@ -243,12 +276,18 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
             raise SweepError(f"{file}: {k} = {v!r}: must be {'a number' if typ is float else 'an integer' if typ is int else 'a string'}")
     stem = FsPath(file).stem if file != "<sweep>" else "sweep"
     name = run.get("name", stem)
+    try:  # the name becomes a folder under runs/: one safe path component
+        check_name(name, "name")
+    except ValueError as e:
+        raise SweepError(f"{file}: {e}") from None
     seed = run.get("seed", 0)
-    if seed < 0:
-        raise SweepError(f"{file}: seed = {seed!r}: must be >= 0")
+    if not 0 <= seed < 2**32:
+        raise SweepError(f"{file}: seed = {seed!r}: must lie in [0, 2**32)")
     trajectories = run.get("trajectories", 256)
     if trajectories < 1:
         raise SweepError(f"{file}: trajectories = {trajectories!r}: must be >= 1 (an empty batch runs nothing)")
+    if trajectories > 2**31 - 1:
+        raise SweepError(f"{file}: trajectories = {trajectories!r}: must be <= 2**31 - 1 (ids are int32)")
     dt = float(run.get("dt", 0.01))
     if not (math.isfinite(dt) and dt > 0):
         raise SweepError(f"{file}: dt = {dt!r}: must be > 0")
@@ -260,9 +299,14 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
         duration = float(run.get("duration", 30.0))
         if not (math.isfinite(duration) and duration > 0):
             raise SweepError(f"{file}: duration = {duration!r}: must be > 0")
-        steps = int(round(duration / dt)) + 1
+        ratio = duration / dt
+        if not ratio < MAX_STEPS:  # also catches inf: round() would overflow
+            raise SweepError(f"{file}: duration = {duration!r} / dt = {dt!r}: more than {MAX_STEPS:,} steps")
+        steps = int(round(ratio)) + 1
     if steps < 2:
         raise SweepError(f"{file}: steps = {steps!r}: T must be >= 2")
+    if steps > MAX_STEPS:
+        raise SweepError(f"{file}: steps = {steps!r}: T must be <= {MAX_STEPS:,} (steps are counted in int32)")
     dtype = run.get("dtype", "float32")
     if dtype not in ("float32", "float64"):
         raise SweepError(f"{file}: dtype = {dtype!r}: must be \"float32\" or \"float64\"")
@@ -285,10 +329,12 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
     if len(set(names)) != len(names):
         raise SweepError(f"{file}: families: each family may appear once, got {names}")
 
+    if dtype == "float32":  # a value that is finite here must not become inf in the kernel
+        _check_float32(file, fams)
     rng = np.random.default_rng(seed)
-    base_table = dict(doc.get("settings", {}))
+    base_table = doc.get("settings", {})
     if not isinstance(base_table, dict):
-        raise SweepError(f"{file}: settings must be a table")
+        raise SweepError(f"{file}: settings = {base_table!r}: must be a table")
     for k in base_table:
         if k not in setting_keys_:
             _unknown(file, "settings.", k, setting_keys_)
@@ -308,9 +354,14 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
             raise SweepError(f"{file}: {prefix or 'group'} must be a table")
         fixed, axes = _axes(file, prefix, g, rng)
         label = g.get("label", f"group {gi}") if "group" in doc else ""
+        if not isinstance(label, str):
+            raise SweepError(f"{file}: {prefix}label = {label!r}: must be a string")
         keys = [k for k, _ in axes]
         if len(set(keys)) != len(keys):
             raise SweepError(f"{file}: {prefix}: axis given twice among {keys}")
+        both = sorted(set(keys) & set(fixed))
+        if both:
+            raise SweepError(f"{file}: {prefix}{both[0]} is given both as a fixed value and as an axis")
         for combo in itertools.product(*[v for _, v in axes]):
             s = {**base, **fixed, **dict(zip(keys, combo)), "label": label}
             method = s.get("method", DEFAULT_METHOD)
@@ -320,6 +371,8 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
                     raise SweepError(f"{file}: {prefix}{k} = {s[k]!r}: a parameter of method {owner!r}, "
                                      f"but this setting's method is {method!r}")
             settings.append(s)
+    if dtype == "float32":
+        _check_float32(file, settings)
     return Sweep(name=name, description=str(run.get("description", "")), seed=seed, trajectories=trajectories,
                  dt=dt, steps=steps, dtype=dtype, chunk_size=chunk, worst=worst, families=fams,
                  settings=tuple(settings), source=text, path=file)
@@ -330,7 +383,11 @@ def load_sweep(path, overrides: dict | None = None) -> Sweep:
     p = FsPath(path)
     if not p.is_file():
         raise SweepError(f"{path}: no such sweep file")
-    return parse_sweep(p.read_text(), str(p), overrides)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise SweepError(f"{path}: not UTF-8 text (byte {e.object[e.start]:#04x} at offset {e.start})") from None
+    return parse_sweep(text, str(p), overrides)
 
 
 def to_settings(s: dict) -> Settings:
