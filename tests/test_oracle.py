@@ -1,0 +1,179 @@
+"""The feasibility oracle against brute force, the relay, a replay of its plan and reach."""
+
+from __future__ import annotations
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxik
+from jaxik import _oracle
+from jaxik._generator import probe
+from jaxik._params import ArmParams, GeneratorParams, MetricParams, Settings
+
+A0, B0 = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+
+
+def _traj(r, dt, a=None, b=None):
+    T = len(r)
+    a = np.tile(A0, (T, 1)) if a is None else a
+    b = np.tile(B0, (T, 1)) if b is None else b
+    return jaxik.Trajectory(t=np.arange(T) * dt, r=np.asarray(r), a=a, b=b)
+
+
+def _short_case(rng, T):
+    """A short path near the third singular position (x* − q7 changes sign, φ ≈ 0)."""
+    x0, z0 = rng.uniform(-0.06, 0.06), rng.uniform(0.35, 0.6)
+    v = rng.uniform(-1, 1, 3) * np.array([0.015, 0.005, 0.015])
+    return np.array([x0, rng.uniform(1.0, 1.2), z0]) + np.arange(T)[:, None] * v
+
+
+@jax.jit
+def _probe_table(traj, settings, q7):
+    one = lambda r, a, b: jax.vmap(lambda x: probe(jaxik.Pose(r, a, b), x, settings.arm, settings.gen))(q7)  # noqa: E731
+    return jax.vmap(one)(traj.r, traj.a, traj.b)
+
+
+def _brute(traj, settings, m):
+    """Enumerate every move sequence on the grid (moves of up to m cells per step)."""
+    dt = float(traj.t[1] - traj.t[0])
+    h = settings.gen.q7_dot * dt / m
+    T = traj.t.shape[0]
+    N = int(np.ceil(settings.arm.q7_max / h)) - 1
+    js = np.arange(-N, N + 1)
+    q7 = js * h
+    q, ok, _, Jt = (np.asarray(x) for x in _probe_table(traj, settings, q7))  # (T, cells, ...)
+    clean = ok & np.all(np.abs(q) / np.asarray(settings.arm.q_max) < 1, -1) & (np.abs(q7) / settings.arm.q7_max < 1)
+    moves = np.array(list(itertools.product(range(-m, m + 1), repeat=T - 1))).reshape(-1, T - 1)
+    offset = np.concatenate([np.zeros((len(moves), 1), int), np.cumsum(moves, -1)], -1)  # (S, T)
+    off = np.abs(offset) > N  # off the grid (beyond the q7 limit): dirty
+    cell = np.clip(offset, -N, N) + N
+    k = np.arange(T)[None]
+    good = clean[k, cell] & ~off
+    qs = q[k, cell]  # (S, T, 6)
+    jump = np.any(np.abs(np.diff(qs, axis=1)) / dt > settings.metric.jump_speed, -1)
+    good[:, 1:] &= ~jump
+    n_ok = np.where(good.all(-1), T, np.argmin(good, -1))
+    peak = np.where(n_ok == T, np.max(Jt[k, cell], -1), np.inf)
+    return float(peak.min()), int(n_ok.max()) - 1
+
+
+# A tiny grid (q7 = 0, ±0.05, ±0.1) for short paths, jumps above 5 rad/s.
+SHORT = Settings(arm=ArmParams(q7_max=0.13), gen=GeneratorParams(q7_dot=5.0), metric=MetricParams(jump_speed=5.0))
+
+
+@pytest.mark.parametrize("m,T,n_cases", [(1, 10, 10), (2, 7, 8)])
+def test_oracle_matches_brute_force(m, T, n_cases):
+    with jax.enable_x64(True):
+        settings = SHORT
+        rng = np.random.default_rng(7 + m)
+        feasible = 0
+        for _ in range(n_cases):
+            traj = _traj(_short_case(rng, T), 0.01)
+            res = _oracle.oracle(traj, settings, refine=m, block=4)
+            J_bf, last_bf = _brute(traj, settings, m)
+            assert res.feasible == np.isfinite(J_bf)
+            assert res.J_star == J_bf  # the same probes: exactly equal
+            assert res.blocking_step == (-1 if res.feasible else last_bf + 1)
+            s = np.asarray(traj.arc_length)
+            assert res.progress == pytest.approx(s[last_bf] / s[-1] if last_bf >= 0 else 0.0, abs=1e-12)
+            feasible += res.feasible
+        # The cases are a mix: some feasible, some not (else the comparison says little).
+        assert 0 < feasible < n_cases
+
+
+def test_unreachable_point_blocks_with_reach():
+    with jax.enable_x64(True):
+        T = 10
+        r = np.array([0.02, 1.1, 0.5]) + np.arange(T)[:, None] * np.array([0.001, 0.0, 0.0])
+        r[5] = [0.02, 0.0, 2.5]  # z beyond L1 + L2 + L3 + L4 = 1.9 below the base: no q7 reaches it
+        s = np.arange(T) * 0.001  # the programmed arc length (the spike is a fault, not a detour)
+        traj = jaxik.Trajectory(t=np.arange(T) * 0.01, r=r, a=np.tile(A0, (T, 1)), b=np.tile(B0, (T, 1)), s=s)
+        res = _oracle.oracle(traj, SHORT, block=4)
+        assert not res.feasible and res.J_star == np.inf
+        assert res.blocking == "reach" and res.blocking_step == 5
+        assert res.progress == pytest.approx(4 / 9, abs=1e-12)
+        assert np.all(np.isfinite(res.q7[:5])) and np.all(np.isnan(res.q7[5:]))
+
+
+# A base that can follow the tool along +x, but only up to q7_max = 0.5.
+LIMITED = Settings(arm=ArmParams(q7_max=0.5), gen=GeneratorParams(q7_dot=1.0))
+
+
+def test_q7_limit_blocks():
+    with jax.enable_x64(True):
+        T = 200
+        r = np.stack([0.2 + 0.008 * np.arange(T), np.full(T, 1.1), np.full(T, 0.5)], -1)  # 0.8 m/s
+        res = _oracle.oracle(_traj(r, 0.01), LIMITED)
+        assert not res.feasible and res.blocking == "q7 limit"
+        assert np.nanmax(np.abs(res.q7)) == pytest.approx(0.49, abs=1e-9)
+
+
+def test_replay_exact_in_float64():
+    with jax.enable_x64(True):
+        T = 200
+        r = np.array([-0.3, 1.1, 0.5]) + np.arange(T)[:, None] * np.array([0.003, 0.0, 0.001])
+        r[:, 2] += 0.05 * np.sin(np.arange(T) / 20)
+        traj = _traj(r, 0.01)
+        res = _oracle.oracle(traj, LIMITED)
+        assert res.feasible
+        m, _ = _oracle.replay(traj, LIMITED, res.q7)
+        assert bool(m.clean)
+        # The probe traced per cell block and per step rounds alike to an ulp or so.
+        assert float(jnp.max(m.max_J)) == pytest.approx(res.J_star, abs=1e-13)
+        assert res.J_star == pytest.approx(0.92185043, abs=1e-8)
+
+
+@pytest.fixture(scope="module")
+def paper_oracle():
+    traj = jaxik.paper_path()
+    return traj, _oracle.oracle(traj, Settings())
+
+
+def test_replayed_plan_is_clean_with_peak_J_star(paper_oracle):
+    traj, res = paper_oracle
+    assert res.feasible and res.progress == 1.0
+    m, out = _oracle.replay(traj, Settings(), res.q7)
+    assert bool(m.clean) and int(m.n_emitted) == traj.t.shape[0]
+    # Same probe, traced once per cell block and once per step: float32 rounding aside.
+    assert float(jnp.max(m.max_J)) == pytest.approx(res.J_star, abs=2e-7)
+    assert np.max(np.abs(np.diff(res.q7))) <= 0.3 * 0.01 * (1 + 1e-5)
+    # The seed's scenario: the relay completes it cleanly at peak J 0.964; the optimum is lower.
+    run = jaxik.simulate(traj)
+    assert bool(run.metrics.clean)
+    assert res.J_star < float(jnp.max(run.metrics.max_J)) - 0.2
+
+
+def test_relay_clean_implies_oracle_feasible():
+    steps, dt, n = 500, 0.01, 24
+    settings = Settings()
+    table = jaxik.stack_settings([settings] * n)
+    found = 0
+    for family in (jaxik.Spline(), jaxik.SeedLike()):
+        paths = jaxik.sample_family(family, 11, np.arange(n))
+        relay = jaxik.batch_metrics(paths, table, steps, dt)
+        half = _oracle.half_width(0.3, 3.0, dt, 1)
+        orc = _oracle_batch_jit(paths, table, steps, dt, half)
+        clean = np.asarray(relay.clean)
+        peak = np.max(np.asarray(relay.max_J), -1)
+        feas = np.asarray(orc.feasible)
+        assert np.all(feas[clean]), np.flatnonzero(clean & ~feas)
+        # J_star <= the relay's peak, up to the relay's float32 sum of q7 (off the grid by ~1e-5 m).
+        assert np.all(np.asarray(orc.J_star)[clean] <= peak[clean] + 2e-5)
+        # The oracle's progress bounds the relay's clean prefix from above.
+        assert np.all(np.asarray(orc.progress)[feas] == 1.0)
+        found += int(clean.sum())
+    assert found >= 5
+
+
+@jax.jit
+def _oracle_batch_core(paths, table):
+    return _oracle.oracle_batch(paths, table, 500, 0.01, half=_oracle.half_width(0.3, 3.0, 0.01, 1))
+
+
+def _oracle_batch_jit(paths, table, steps, dt, half):
+    assert (steps, dt) == (500, 0.01)
+    return _oracle_batch_core(paths, table)
