@@ -1,0 +1,81 @@
+"""Wall time and cell-evaluations/s of the feasibility oracle (``jaxik._oracle.oracle_batch``).
+
+    python benchmarks/bench_oracle.py                       # 512 seed_like paths x 3001 steps, default grid
+    python benchmarks/bench_oracle.py --paths 32            # smaller run (extrapolate linearly in paths)
+
+Rows (paths) are sharded over one CPU device per core with ``shard_map``; inside a device
+they run one after another (``lax.map``), each with its own pruned band. "cells" is the
+number of IK + indicator evaluations actually done (after pruning); "full grid" is
+paths x steps x grid cells, the work without pruning. Prints one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import jax
+
+jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from jax.sharding import PartitionSpec as P  # noqa: E402
+
+import jaxik  # noqa: E402
+from jaxik import _oracle  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--paths", type=int, default=512)
+    ap.add_argument("--steps", type=int, default=3001)
+    ap.add_argument("--dt", type=float, default=0.01)
+    ap.add_argument("--family", default="seed_like")
+    ap.add_argument("--block", type=int, default=_oracle.DEFAULT_BLOCK)
+    ap.add_argument("--batch-size", type=int, default=None, help="rows vmapped together inside lax.map")
+    args = ap.parse_args()
+
+    devices = jax.local_devices()
+    n_dev = len(devices)
+    n = -(-args.paths // n_dev) * n_dev
+    fam = jaxik.sample_family.__globals__["family_from_name"](args.family)
+    paths = jaxik.sample_family(fam, 0, np.arange(n))
+    settings = jaxik.Settings()
+    table = jaxik.stack_settings([settings] * n)
+    half = _oracle.half_width(settings.gen.q7_dot, settings.arm.q7_max, args.dt, 1)
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("rows",))
+
+    def local(p, s):
+        return _oracle.oracle_batch(p, s, args.steps, args.dt, half=half, block=args.block,
+                                    batch_size=args.batch_size)
+
+    fn = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(P("rows"), P("rows")), out_specs=P("rows"),
+                               check_vma=False))
+    t0 = time.perf_counter()
+    compiled = fn.lower(paths, table).compile()
+    t_compile = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    cpu0 = time.process_time()
+    out = jax.block_until_ready(compiled(paths, table))
+    wall = time.perf_counter() - t0
+    cpu = time.process_time() - cpu0
+    cells = float(np.sum(np.asarray(out.cells_evaluated, np.float64)))
+    full = float(n) * args.steps * (2 * (half - 1) + 1)
+    res = {
+        "paths": n, "steps": args.steps, "family": args.family, "devices": n_dev, "block": args.block,
+        "batch_size": args.batch_size, "grid_cells": 2 * (half - 1) + 1,
+        "compile_s": round(t_compile, 2), "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
+        "cells_evaluated": cells, "full_grid_cells": full, "pruned_fraction": round(1 - cells / full, 4),
+        "cells_per_s": round(cells / wall), "full_grid_cells_per_s": round(full / wall),
+        "feasible": int(np.sum(np.asarray(out.feasible))),
+        "wall_s_for_512": round(wall * 512 / n, 1),
+        "load_avg": os.getloadavg(), "dtype": str(jnp.zeros(()).dtype),
+    }
+    print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main()
