@@ -369,7 +369,7 @@ def plan_init(plan, dtype=jnp.float32) -> PlanState:
     return PlanState(k=jnp.asarray(0, jnp.int32), plan=jnp.asarray(plan, dtype), stopped=jnp.asarray(False))
 
 
-def plan_update(state: PlanState, pose: Pose, settings: Settings, dt) -> tuple[PlanState, GeneratorOutput]:
+def plan_update(state: PlanState, pose: Pose, settings: Settings, dt, params=None) -> tuple[PlanState, GeneratorOutput]:
     """One step of "follow the given q7 plan": the program is ``IK(pose_k, plan[k])``.
 
     The same contract as the relay (:func:`jaxik._generator.update`) so every metric
@@ -401,18 +401,18 @@ def plan_update(state: PlanState, pose: Pose, settings: Settings, dt) -> tuple[P
     return PlanState(k=state.k + 1, plan=state.plan, stopped=stopped), out
 
 
-def run_method(traj: Trajectory, settings: Settings, state0, update):
-    """Fold a per-sample method step ``update(state, pose, settings, dt)`` and the shared
+def run_method(traj: Trajectory, settings: Settings, state0, update, params=None):
+    """Fold a per-sample method step ``update(state, pose, settings, dt, params)`` and the shared
     metrics over one trajectory: ``(Metrics, GeneratorOutput history)``.
 
     The same loop as :func:`jaxik.simulate` (the metrics update of :mod:`jaxik._metrics`),
     for methods other than the relay until the method registry generalises ``_step``.
     """
-    return _run_method(traj, settings, state0, update)
+    return _run_method(traj, settings, state0, update, params)
 
 
 @functools.partial(jax.jit, static_argnums=(3,))
-def _run_method(traj, settings, state0, update):
+def _run_method(traj, settings, state0, update, params):
     dtype = traj.r.dtype
     dt = traj.t[1] - traj.t[0]
     s_all = traj.arc_length.astype(dtype)
@@ -422,7 +422,7 @@ def _run_method(traj, settings, state0, update):
     def body(c, xs):
         st, ms = c
         r, a, b, s, t, k = xs
-        st, out = update(st, Pose(r, a, b), settings, dt)
+        st, out = update(st, Pose(r, a, b), settings, dt, params)
         ms, _ = metrics.update(ms, out, r, a, s, k, t, settings.gen.J_th, settings.arm, settings.drive,
                                settings.metric, dt)
         return (st, ms), out
