@@ -2,6 +2,7 @@
 
     python benchmarks/bench_oracle.py                       # 512 seed_like paths x 3001 steps, default grid
     python benchmarks/bench_oracle.py --paths 32            # smaller run (extrapolate linearly in paths)
+    python benchmarks/bench_oracle.py --step-cost           # relay vs gradient step, CPU-µs per traj-step
 
 Rows (paths) are sharded over one CPU device per core with ``shard_map``; inside a device
 they run one after another (``lax.map``), each with its own pruned band. "cells" is the
@@ -36,7 +37,10 @@ def main():
     ap.add_argument("--family", default="seed_like")
     ap.add_argument("--block", type=int, default=_oracle.DEFAULT_BLOCK)
     ap.add_argument("--batch-size", type=int, default=None, help="rows vmapped together inside lax.map")
+    ap.add_argument("--step-cost", action="store_true", help="time the relay and gradient steps instead")
     args = ap.parse_args()
+    if args.step_cost:
+        return step_cost()
 
     devices = jax.local_devices()
     n_dev = len(devices)
@@ -74,6 +78,42 @@ def main():
         "wall_s_for_512": round(wall * 512 / n, 1),
         "load_avg": os.getloadavg(), "dtype": str(jnp.zeros(()).dtype),
     }
+    print(json.dumps(res))
+
+
+def step_cost(batch: int = 2048, steps: int = 300, repeats: int = 3):
+    """Relay (3 IK) vs gradient (1 IK + its tangent) step, vmapped over rows, scanned over time."""
+    from jaxik import _generator, _gradient
+
+    traj = jaxik.sample_paths("seed_like", 0, np.arange(batch), steps, 0.01)
+    settings = jaxik.Settings()
+    params = _gradient.GradientParams()
+    poses = jaxik.Pose(*(jnp.swapaxes(x, 0, 1) for x in (traj.r, traj.a, traj.b)))  # time-major
+
+    def run(kind):
+        def body(st, pose):
+            if kind == "relay":
+                st, out = jax.vmap(lambda s, p: _generator.update(s, p, settings.arm, settings.gen, 0.01))(st, pose)
+            else:
+                st, out = jax.vmap(lambda s, p: _gradient.update(s, p, settings, 0.01, params))(st, pose)
+            return st, out.J_total
+        init = _generator.init if kind == "relay" else _gradient.init
+        st0 = jax.vmap(lambda _: init(0.0, jnp.float32) if kind == "relay" else init(jnp.float32))(jnp.arange(batch))
+        return jax.jit(lambda st, p: jax.lax.scan(body, st, p)[1]), st0
+
+    res = {}
+    for kind in ("relay", "gradient"):
+        fn, st0 = run(kind)
+        jax.block_until_ready(fn(st0, poses))
+        best = (np.inf, np.inf)
+        for _ in range(repeats):
+            t0, c0 = time.perf_counter(), time.process_time()
+            jax.block_until_ready(fn(st0, poses))
+            best = min(best, (time.perf_counter() - t0, time.process_time() - c0))
+        res[kind] = {"wall_us_per_step": round(best[0] / (batch * steps) * 1e6, 4),
+                     "cpu_us_per_step": round(best[1] / (batch * steps) * 1e6, 4)}
+    res["gradient_over_relay_cpu"] = round(res["gradient"]["cpu_us_per_step"] / res["relay"]["cpu_us_per_step"], 2)
+    res["load_avg"] = os.getloadavg()
     print(json.dumps(res))
 
 
