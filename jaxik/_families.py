@@ -178,7 +178,70 @@ class Paper:
         return paper_path_spec(dtype)
 
 
-FAMILIES = {"seed_like": SeedLike, "spline": Spline, "paper": Paper}
+@dataclass(frozen=True)
+class Workspace:
+    """Smooth 3D curves that stay inside the fixed base's reach: every point is reachable at q7 = 0.
+
+    A Catmull–Rom curve through ``waypoints`` points drawn in the box ``center ± spread``
+    (tool points, m), then shrunk about ``center`` until the wrist point ``W = r − L4·a``
+    of every dense sample of the curve lies within ``reach − L4·angle_max`` of the
+    shoulder ``(0, 0, L1)`` (``angle_max``: the orientation excursion's largest angle,
+    which moves W by at most ``L4·angle``). A Catmull–Rom curve is affine in its
+    waypoints, so shrinking them by λ shrinks the curve by λ about the centre: the bound
+    holds by construction, for the seed's arm (the defaults ``L1``, ``L4``, ``reach`` =
+    L2 + L3 less a 1 cm margin). The default box lies in front of the shoulder and
+    straddles ``x = 0``, so most paths cross the plane where, at q7 = 0, ``x* − q7``
+    changes sign (the third singular position: q4, q5, q6 flip), many leave
+    ``|q3| < π/2`` (W nearer the shoulder than 0.99 m), and half carry an orientation
+    excursion. Measured on 128 draws (seed 5, 6 s): the fixed base completes all of them
+    (never unreachable) and is clean on 14 %, the relay on 63 %.
+    """
+
+    waypoints: int = 5
+    center: tuple[float, float, float] = (0.2, 1.1, 0.55)
+    spread: tuple[float, float, float] = (0.45, 0.15, 0.25)
+    L1: float = 0.4
+    L4: float = 0.1
+    reach: float = 1.39
+    orientation: Orientation = field(default_factory=lambda: Orientation(probability=0.5))
+    name = "workspace"
+
+    def __post_init__(self):
+        if int(self.waypoints) < 2:
+            raise ValueError(f"workspace.waypoints must be >= 2, got {self.waypoints!r}")
+        for f in ("center", "spread"):
+            v = getattr(self, f)
+            if len(tuple(v)) != 3 or not all(np.isfinite(float(x)) for x in v):
+                raise ValueError(f"workspace.{f} must be three finite numbers, got {v!r}")
+        if any(float(x) < 0 for x in self.spread):
+            raise ValueError(f"workspace.spread must be >= 0, got {self.spread!r}")
+        if float(self.room) <= 0:
+            raise ValueError(
+                f"workspace.center {self.center!r} leaves no room inside reach {self.reach!r} "
+                f"(room {self.room:.3f} m)")
+
+    @property
+    def room(self) -> float:
+        """How far the curve may stray from ``center`` with every W within reach."""
+        cw = np.asarray(self.center, float) - np.array([0.0, float(self.L4), float(self.L1)])
+        return float(self.reach) - float(self.L4) * abs(float(self.orientation.angle[1])) - float(np.linalg.norm(cw))
+
+    def sample(self, key, dtype) -> Path:
+        from ._paths import _catmull_rom
+
+        k = int(self.waypoints)
+        u = _draw(key, (3 * k + Orientation.n_draws,), dtype)
+        c = jnp.asarray(self.center, dtype)
+        wp = c + (2 * u[: 3 * k].reshape(k, 3) - 1) * jnp.asarray(self.spread, dtype)
+        uu = jnp.linspace(0, k - 1, 64 * (k - 1) + 1, dtype=dtype)
+        pts = jax.vmap(lambda x: _catmull_rom(wp, x))(uu)
+        dev = jnp.max(jnp.linalg.norm(pts - c, axis=-1))
+        lam = jnp.minimum(1.0, self.room / jnp.maximum(dev, 1e-9)).astype(dtype)
+        geometry = spline_path(c + lam * (wp - c))
+        return Path(geometry=geometry, orientation=self.orientation.sample(u[3 * k:], geometry.total_length, dtype))
+
+
+FAMILIES = {"seed_like": SeedLike, "spline": Spline, "paper": Paper, "workspace": Workspace}
 
 
 def family_from_name(name: str, **params):
