@@ -4,8 +4,10 @@ The specification is ``shared/MODEL.md`` (a reading of the 2018 seed paper).
 """
 
 from ._batch import BatchPlan, batch_metrics, iter_batch, run_batch, sample_paths, stack_settings, use_host_devices
-from ._families import Orientation, Paper, SeedLike, Spline, sample_family
+from ._families import Orientation, Paper, SeedLike, Spline, Workspace, sample_family
 from ._generator import STOP_REASONS, GeneratorOutput, GeneratorState, Pose
+from ._gradient import GradientParams, simulate_gradient
+from ._oracle import BLOCKING, OracleParams, OracleResult, oracle
 from ._generator import init as generator_init
 from ._generator import update as generator_update
 from ._indicators import NAMES as INDICATOR_NAMES
@@ -42,4 +44,5 @@ __all__ = [
     "generator_update", "ik", "indicators", "joint_points", "planar_path", "sample",
     "simulate", "spline_path", "wrap",
     "PAPER_EVENTS", "PaperPoint", "paper_path", "paper_path_spec",
+    "BLOCKING", "GradientParams", "OracleParams", "OracleResult", "Workspace", "oracle", "simulate_gradient",
 ]

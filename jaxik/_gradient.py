@@ -79,7 +79,13 @@ def potential(pose: Pose, q7, arm: ArmParams, gen: GeneratorParams, tau):
 
 
 def potential_and_slope(pose: Pose, q7, arm: ArmParams, gen: GeneratorParams, tau):
-    """``(Φ, ∂Φ/∂q7, probe)`` by one forward-mode tangent through the IK and indicators."""
+    """``(Φ, ∂Φ/∂q7, probe)`` by one forward-mode tangent through the IK and indicators.
+
+    Cost (benchmarks/bench_oracle.py ``--step-cost``): XLA CPU runs this tangent of the
+    whole six-joint IK at ~5x the relay's three plain IK solutions, although the tangent
+    of any single joint costs about one IK; an ``optimization_barrier`` between an IK
+    stage and an indicator stage did not change that. Open: see the report of issue 9.
+    """
     one = jnp.ones_like(q7)
     phi, dphi, aux = jax.jvp(lambda x: potential(pose, x, arm, gen, tau), (q7,), (one,), has_aux=True)
     return phi, dphi, aux

@@ -92,7 +92,8 @@ def test_unreachable_point_blocks_with_reach():
         r[5] = [0.02, 0.0, 2.5]  # z beyond L1 + L2 + L3 + L4 = 1.9 below the base: no q7 reaches it
         s = np.arange(T) * 0.001  # the programmed arc length (the spike is a fault, not a detour)
         traj = jaxik.Trajectory(t=np.arange(T) * 0.01, r=r, a=np.tile(A0, (T, 1)), b=np.tile(B0, (T, 1)), s=s)
-        res = _oracle.oracle(traj, SHORT, block=4)
+        res = jaxik.oracle(traj, SHORT, block=4)  # the public name
+        assert isinstance(res, jaxik.OracleResult)
         assert not res.feasible and res.J_star == np.inf
         assert res.blocking == "reach" and res.blocking_step == 5
         assert res.progress == pytest.approx(4 / 9, abs=1e-12)
