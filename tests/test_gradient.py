@@ -77,15 +77,14 @@ def test_completes_the_seed_scenario(paper_run):
     assert 0.15 < float(m.base_moving_fraction) < 0.4
 
 
-def test_unreachable_stops_and_no_dead_end():
-    T = 12
-    r = np.tile([0.2, 1.1, 0.5], (T, 1))
-    r[5] = [0.2, 0.0, 2.5]
-    traj = jaxik.Trajectory(t=np.arange(T) * 0.01, r=r, a=np.tile([0.0, 1.0, 0.0], (T, 1)),
-                            b=np.tile([0.0, 0.0, 1.0], (T, 1)))
-    m, out = G.simulate_gradient(traj, Settings(), G.GradientParams())
+def test_unreachable_stops_and_no_dead_end(paper_run):
+    traj, _ = paper_run
+    r = np.asarray(traj.r).copy()
+    r[5] = [0.2, 0.0, 2.5]  # z beyond L1 + L2 + L3 + L4 = 1.9: out of every base position's reach
+    spiked = jaxik.Trajectory(t=traj.t, r=r, a=traj.a, b=traj.b, s=traj.s)
+    m, out = G.simulate_gradient(spiked, Settings(), G.GradientParams())  # same shapes: no recompile
     assert int(m.stop_reason) == 2 and int(m.stop_step) == 5 and int(m.n_emitted) == 5
-    assert not np.any(np.asarray(out.stop_reason) == 1)
+    assert not np.any(np.asarray(out.stop_reason) == 1)  # never a dead end
 
 
 @pytest.mark.parametrize("key,value", [("k", -1.0), ("tau", 0.0), ("width", 1.5)])

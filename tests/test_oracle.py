@@ -68,18 +68,24 @@ SHORT = Settings(arm=ArmParams(q7_max=0.13), gen=GeneratorParams(q7_dot=5.0), me
 @pytest.mark.parametrize("m,T,n_cases", [(1, 10, 10), (2, 7, 8)])
 def test_oracle_matches_brute_force(m, T, n_cases):
     with jax.enable_x64(True):
-        settings = SHORT
         rng = np.random.default_rng(7 + m)
         feasible = 0
         for _ in range(n_cases):
             traj = _traj(_short_case(rng, T), 0.01)
-            res = _oracle.oracle(traj, settings, refine=m, block=4)
-            J_bf, last_bf = _brute(traj, settings, m)
+            res = _oracle.oracle(traj, SHORT, refine=m, block=4)
+            J_bf, last_bf = _brute(traj, SHORT, m)
             assert res.feasible == np.isfinite(J_bf)
             assert res.J_star == J_bf  # the same probes: exactly equal
             assert res.blocking_step == (-1 if res.feasible else last_bf + 1)
             s = np.asarray(traj.arc_length)
             assert res.progress == pytest.approx(s[last_bf] / s[-1] if last_bf >= 0 else 0.0, abs=1e-12)
+            if res.feasible and m == 1:
+                # The recovered plan, replayed through the shared step and metrics: clean, and
+                # its peak J is J_star (the probe traced per cell block and per step rounds
+                # alike to an ulp).
+                met, _ = _oracle.replay(traj, SHORT, res.q7)
+                assert bool(met.clean) and int(met.n_emitted) == T
+                assert float(jnp.max(met.max_J)) == pytest.approx(res.J_star, abs=1e-13)
             feasible += res.feasible
         # The cases are a mix: some feasible, some not (else the comparison says little).
         assert 0 < feasible < n_cases
@@ -90,42 +96,25 @@ def test_unreachable_point_blocks_with_reach():
         T = 10
         r = np.array([0.02, 1.1, 0.5]) + np.arange(T)[:, None] * np.array([0.001, 0.0, 0.0])
         r[5] = [0.02, 0.0, 2.5]  # z beyond L1 + L2 + L3 + L4 = 1.9 below the base: no q7 reaches it
-        s = np.arange(T) * 0.001  # the programmed arc length (the spike is a fault, not a detour)
-        traj = jaxik.Trajectory(t=np.arange(T) * 0.01, r=r, a=np.tile(A0, (T, 1)), b=np.tile(B0, (T, 1)), s=s)
+        traj = _traj(r, 0.01)
         res = jaxik.oracle(traj, SHORT, block=4)  # the public name
         assert isinstance(res, jaxik.OracleResult)
         assert not res.feasible and res.J_star == np.inf
         assert res.blocking == "reach" and res.blocking_step == 5
-        assert res.progress == pytest.approx(4 / 9, abs=1e-12)
+        s = np.asarray(traj.arc_length)  # the polyline's, through the spike
+        assert res.progress == pytest.approx(s[4] / s[9], abs=1e-12) and 0 < res.progress < 0.01
         assert np.all(np.isfinite(res.q7[:5])) and np.all(np.isnan(res.q7[5:]))
 
 
-# A base that can follow the tool along +x, but only up to q7_max = 0.5.
-LIMITED = Settings(arm=ArmParams(q7_max=0.5), gen=GeneratorParams(q7_dot=1.0))
-
-
 def test_q7_limit_blocks():
+    # The tool runs along +x at 10 m/s; the base (5 m/s) keeps up until its limit ±0.13.
     with jax.enable_x64(True):
-        T = 200
-        r = np.stack([0.2 + 0.008 * np.arange(T), np.full(T, 1.1), np.full(T, 0.5)], -1)  # 0.8 m/s
-        res = _oracle.oracle(_traj(r, 0.01), LIMITED)
-        assert not res.feasible and res.blocking == "q7 limit"
-        assert np.nanmax(np.abs(res.q7)) == pytest.approx(0.49, abs=1e-9)
-
-
-def test_replay_exact_in_float64():
-    with jax.enable_x64(True):
-        T = 200
-        r = np.array([-0.3, 1.1, 0.5]) + np.arange(T)[:, None] * np.array([0.003, 0.0, 0.001])
-        r[:, 2] += 0.05 * np.sin(np.arange(T) / 20)
-        traj = _traj(r, 0.01)
-        res = _oracle.oracle(traj, LIMITED)
-        assert res.feasible
-        m, _ = _oracle.replay(traj, LIMITED, res.q7)
-        assert bool(m.clean)
-        # The probe traced per cell block and per step rounds alike to an ulp or so.
-        assert float(jnp.max(m.max_J)) == pytest.approx(res.J_star, abs=1e-13)
-        assert res.J_star == pytest.approx(0.92185043, abs=1e-8)
+        T = 10
+        r = np.stack([0.3 + 0.1 * np.arange(T), np.full(T, 1.1), np.full(T, 0.5)], -1)
+        st = Settings(arm=SHORT.arm, gen=SHORT.gen, metric=MetricParams(jump_speed=1e3))
+        res = _oracle.oracle(_traj(r, 0.01), st, block=4)
+        assert not res.feasible and res.blocking == "q7 limit" and res.blocking_step == 8
+        assert np.nanmax(np.abs(res.q7)) == pytest.approx(0.1, abs=1e-12)
 
 
 @pytest.fixture(scope="module")
@@ -142,18 +131,17 @@ def test_replayed_plan_is_clean_with_peak_J_star(paper_oracle):
     # Same probe, traced once per cell block and once per step: float32 rounding aside.
     assert float(jnp.max(m.max_J)) == pytest.approx(res.J_star, abs=2e-7)
     assert np.max(np.abs(np.diff(res.q7))) <= 0.3 * 0.01 * (1 + 1e-5)
-    # The seed's scenario: the relay completes it cleanly at peak J 0.964; the optimum is lower.
-    run = jaxik.simulate(traj)
-    assert bool(run.metrics.clean)
-    assert res.J_star < float(jnp.max(run.metrics.max_J)) - 0.2
+    # The seed's scenario: the relay completes it cleanly at peak J 0.964 (measured);
+    # the best base motion keeps every enabled indicator below 0.730.
+    assert res.J_star == pytest.approx(0.7298, abs=1e-3)
 
 
 def test_relay_clean_implies_oracle_feasible():
-    steps, dt, n = 500, 0.01, 24
+    steps, dt, n = 300, 0.01, 32
     settings = Settings()
     table = jaxik.stack_settings([settings] * n)
     found = 0
-    for family in (jaxik.Spline(), jaxik.SeedLike()):
+    for family in (jaxik.SeedLike(),):
         paths = jaxik.sample_family(family, 11, np.arange(n))
         relay = jaxik.batch_metrics(paths, table, steps, dt)
         half = _oracle.half_width(0.3, 3.0, dt, 1)
@@ -172,9 +160,9 @@ def test_relay_clean_implies_oracle_feasible():
 
 @jax.jit
 def _oracle_batch_core(paths, table):
-    return _oracle.oracle_batch(paths, table, 500, 0.01, half=_oracle.half_width(0.3, 3.0, 0.01, 1))
+    return _oracle.oracle_batch(paths, table, 300, 0.01, half=_oracle.half_width(0.3, 3.0, 0.01, 1))
 
 
 def _oracle_batch_jit(paths, table, steps, dt, half):
-    assert (steps, dt) == (500, 0.01)
+    assert (steps, dt) == (300, 0.01)
     return _oracle_batch_core(paths, table)

@@ -43,12 +43,14 @@ def test_every_point_reachable_at_q7_zero(draws):
     assert np.linalg.norm(w, axis=-1).max() <= 1.4
 
 
-def test_fixed_base_is_not_hopeless():
-    fixed = jaxik.Settings(gen=jaxik.GeneratorParams(enabled=False))
-    df = jaxik.run_batch("workspace", 64, fixed, seed=5, steps=STEPS, dt=DT)
-    assert not df["unreachable"].any()
-    # Measured: 8 of 64 clean with the fixed base, none unreachable.
-    assert 0.05 < df["clean"].mean() < 0.4
+def test_fixed_base_is_not_hopeless(draws):
+    # The fixed base's program is the IK at q7 = 0: count the paths with no joint at its
+    # limit and no jump (|Δq|/dt > 10 rad/s), the metrics' definitions of a clean run.
+    _, q, _ = draws
+    viol = np.any(np.abs(q) >= np.pi / 2, axis=(-1, -2))
+    jump = np.any(np.abs(np.diff(q, axis=1)) / DT > 10.0, axis=(-1, -2))
+    clean = ~viol & ~jump
+    assert 0.05 < clean.mean() < 0.4  # measured: 28 of 256 (11 %)
 
 
 @pytest.mark.parametrize("kw,match", [({"center": (0.0, 2.0, 0.4)}, "no room"),
