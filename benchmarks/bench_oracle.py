@@ -8,6 +8,16 @@ Rows (paths) are sharded over one CPU device per core with ``shard_map``; inside
 they run one after another (``lax.map``), each with its own pruned band. "cells" is the
 number of IK + indicator evaluations actually done (after pruning); "full grid" is
 paths x steps x grid cells, the work without pruning. Prints one JSON line.
+
+Measured 2026-12-16 on the shared 2-core machine (float32, seed_like, default settings,
+1999 grid cells, block 128):
+- 512 paths x 3001 steps: 95.9 s wall + 9.5 s compile at load average 11.4 (process CPU
+  40.9 s); 3.1e8 cells evaluated of 3.07e9 (89.9 % pruned), 3.2 M cells/s wall; 365 of
+  512 paths feasible.
+- 32 paths x 3001 steps at load 3.5: 2.65 s wall (42 s extrapolated to 512);
+  ``--batch-size 8`` 3.67 s (slower: a vmapped group costs its widest band).
+- ``--step-cost`` (2048 rows x 300 steps): relay 0.55, gradient 2.75 CPU-µs per
+  trajectory-step (4.9x; the issue's target is 1.5x: not met, see jaxik/_gradient.py).
 """
 
 from __future__ import annotations
@@ -67,10 +77,10 @@ def main():
     wall = time.perf_counter() - t0
     cpu = time.process_time() - cpu0
     cells = float(np.sum(np.asarray(out.cells_evaluated, np.float64)))
-    full = float(n) * args.steps * (2 * (half - 1) + 1)
+    full = float(n) * args.steps * (2 * (half - 2) + 1)  # the clean-able cells |q7| < q7_max
     res = {
         "paths": n, "steps": args.steps, "family": args.family, "devices": n_dev, "block": args.block,
-        "batch_size": args.batch_size, "grid_cells": 2 * (half - 1) + 1,
+        "batch_size": args.batch_size, "grid_cells": 2 * (half - 2) + 1,
         "compile_s": round(t_compile, 2), "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
         "cells_evaluated": cells, "full_grid_cells": full, "pruned_fraction": round(1 - cells / full, 4),
         "cells_per_s": round(cells / wall), "full_grid_cells_per_s": round(full / wall),

@@ -103,12 +103,13 @@ class OracleResult(NamedTuple):
 
 # ---------------------------------------------------------------- grid
 def half_width(q7_dot, q7_max, dt, refine: int) -> int:
-    """Static number of cells each side of q7 = 0, guard cells included, for the largest
-    grid of a (batch of) setting(s): ``max(N) + m`` with ``N = ceil(q7_max / h) − 1``."""
+    """Static number of cells each side of q7 = 0 for the largest grid of a (batch of)
+    setting(s): ``max(N) + m + 1`` with ``N = ceil(q7_max / h) − 1`` (the ``m`` guard cells,
+    and one spare in case the kernel's float32 ``N`` rounds one higher than this float64 one)."""
     q7_dot, q7_max = np.asarray(q7_dot, np.float64), np.asarray(q7_max, np.float64)
     h = q7_dot * float(dt) / refine
     n = np.where(h > 0, np.ceil(q7_max / np.where(h > 0, h, 1)) - 1, 0)
-    return int(np.max(n)) + int(refine)
+    return int(np.max(n)) + int(refine) + 1
 
 
 def _row_grid(settings: Settings, dt, refine: int, dtype):
