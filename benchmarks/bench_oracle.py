@@ -37,6 +37,7 @@ from jax.sharding import PartitionSpec as P  # noqa: E402
 
 import jaxik  # noqa: E402
 from jaxik import _oracle  # noqa: E402
+from jaxik._families import family_from_name  # noqa: E402
 
 
 def main():
@@ -55,7 +56,7 @@ def main():
     devices = jax.local_devices()
     n_dev = len(devices)
     n = -(-args.paths // n_dev) * n_dev
-    fam = jaxik.sample_family.__globals__["family_from_name"](args.family)
+    fam = family_from_name(args.family)
     paths = jaxik.sample_family(fam, 0, np.arange(n))
     settings = jaxik.Settings()
     table = jaxik.stack_settings([settings] * n)
