@@ -17,7 +17,12 @@ Measured 2026-12-16 on the shared 2-core machine (float32, seed_like, default se
 - 32 paths x 3001 steps at load 3.5: 2.65 s wall (42 s extrapolated to 512);
   ``--batch-size 8`` 3.67 s (slower: a vmapped group costs its widest band).
 - ``--step-cost`` (2048 rows x 300 steps): relay 0.55, gradient 2.75 CPU-µs per
-  trajectory-step (4.9x; the issue's target is 1.5x: not met, see jaxik/_gradient.py).
+  trajectory-step (4.9x; the issue's target is 1.5x).
+- With ``--legacy-fusion`` (``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false``, load 3.3-3.8):
+  512 x 3001 in 31.8 s wall + 1.8 s compile (9.8 M cells/s, the same 365 feasible);
+  32 paths 1.99 s; ``--step-cost`` relay 0.20, gradient 0.24 CPU-µs per step (1.19x).
+  XLA CPU's new fusion emitters compile the IK's forward-mode tangent into code ~20x
+  slower than the primal (two joints' tangents together: 1977 ns against 85 ns an element).
 """
 
 from __future__ import annotations
@@ -49,7 +54,11 @@ def main():
     ap.add_argument("--block", type=int, default=_oracle.DEFAULT_BLOCK)
     ap.add_argument("--batch-size", type=int, default=None, help="rows vmapped together inside lax.map")
     ap.add_argument("--step-cost", action="store_true", help="time the relay and gradient steps instead")
+    ap.add_argument("--legacy-fusion", action="store_true",
+                    help="XLA_FLAGS=--xla_cpu_use_fusion_emitters=false (read when the backend starts)")
     args = ap.parse_args()
+    if args.legacy_fusion:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
     if args.step_cost:
         return step_cost()
 
@@ -87,7 +96,7 @@ def main():
         "cells_per_s": round(cells / wall), "full_grid_cells_per_s": round(full / wall),
         "feasible": int(np.sum(np.asarray(out.feasible))),
         "wall_s_for_512": round(wall * 512 / n, 1),
-        "load_avg": os.getloadavg(), "dtype": str(jnp.zeros(()).dtype),
+        "load_avg": os.getloadavg(), "dtype": str(jnp.zeros(()).dtype), "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
     print(json.dumps(res))
 
@@ -125,6 +134,7 @@ def step_cost(batch: int = 2048, steps: int = 300, repeats: int = 3):
                      "cpu_us_per_step": round(best[1] / (batch * steps) * 1e6, 4)}
     res["gradient_over_relay_cpu"] = round(res["gradient"]["cpu_us_per_step"] / res["relay"]["cpu_us_per_step"], 2)
     res["load_avg"] = os.getloadavg()
+    res["xla_flags"] = os.environ.get("XLA_FLAGS", "")
     print(json.dumps(res))
 
 

@@ -81,10 +81,12 @@ def potential(pose: Pose, q7, arm: ArmParams, gen: GeneratorParams, tau):
 def potential_and_slope(pose: Pose, q7, arm: ArmParams, gen: GeneratorParams, tau):
     """``(Φ, ∂Φ/∂q7, probe)`` by one forward-mode tangent through the IK and indicators.
 
-    Cost (benchmarks/bench_oracle.py ``--step-cost``): XLA CPU runs this tangent of the
-    whole six-joint IK at ~5x the relay's three plain IK solutions, although the tangent
-    of any single joint costs about one IK; an ``optimization_barrier`` between an IK
-    stage and an indicator stage did not change that. Open: see the report of issue 9.
+    Cost (benchmarks/bench_oracle.py ``--step-cost``): with XLA CPU's default fusion
+    emitters this tangent of the six-joint IK runs ~5x the relay's three plain IK
+    solutions (the emitters generate slow code for it; any single joint's tangent alone
+    costs about one IK); with ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`` the
+    gradient step is 1.19x the relay's (measured). The flag is the process's choice, not
+    set here.
     """
     one = jnp.ones_like(q7)
     phi, dphi, aux = jax.jvp(lambda x: potential(pose, x, arm, gen, tau), (q7,), (one,), has_aux=True)
