@@ -23,6 +23,8 @@ Measured 2026-12-16 on the shared 2-core machine (float32, seed_like, default se
   32 paths 1.99 s; ``--step-cost`` relay 0.20, gradient 0.24 CPU-µs per step (1.19x).
   XLA CPU's new fusion emitters compile the IK's forward-mode tangent into code ~20x
   slower than the primal (two joints' tangents together: 1977 ns against 85 ns an element).
+  But the flag is not free: under it tests/test_gradient.py's float64 slope check fails
+  (23 of 400 poses off the central differences by up to 6e-2), so it is no fix as is.
 """
 
 from __future__ import annotations

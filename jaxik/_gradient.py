@@ -85,8 +85,9 @@ def potential_and_slope(pose: Pose, q7, arm: ArmParams, gen: GeneratorParams, ta
     emitters this tangent of the six-joint IK runs ~5x the relay's three plain IK
     solutions (the emitters generate slow code for it; any single joint's tangent alone
     costs about one IK); with ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`` the
-    gradient step is 1.19x the relay's (measured). The flag is the process's choice, not
-    set here.
+    gradient step is 1.19x the relay's (measured), but then this very slope disagrees
+    with central differences in float64 at 23 of 400 test poses (up to 6e-2): the
+    flag changes results, so it is not set here and the 1.5x target is open.
     """
     one = jnp.ones_like(q7)
     phi, dphi, aux = jax.jvp(lambda x: potential(pose, x, arm, gen, tau), (q7,), (one,), has_aux=True)
