@@ -155,6 +155,13 @@ def test_relay_clean_implies_oracle_feasible():
         # The oracle's progress bounds the relay's clean prefix from above.
         assert np.all(np.asarray(orc.progress)[feas] == 1.0)
         found += int(clean.sum())
+        # The single-trajectory entry agrees with the batch kernel on the same paths.
+        traj = jaxik.sample_paths(family, 11, [0, 1], steps, dt)
+        for i in range(2):
+            one = jaxik.oracle(traj[i], settings)
+            assert one.feasible == feas[i] and one.blocking == _oracle.BLOCKING[int(orc.blocking[i])]
+            assert one.J_star == pytest.approx(float(orc.J_star[i]), abs=1e-6)
+            assert one.progress == pytest.approx(float(orc.progress[i]), abs=1e-6)
     assert found >= 5
 
 
