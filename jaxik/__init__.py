@@ -11,9 +11,11 @@ names importable from ``jaxik`` are kept for older callers and may move.
 
 from . import methods, paths, stats, sweeps, table
 from ._batch import BatchPlan, batch_metrics, iter_batch, run_batch, sample_paths, stack_settings, use_host_devices
-from ._families import Orientation, Paper, SeedLike, Spline
+from ._families import Orientation, Paper, SeedLike, Spline, Workspace
 from ._batch import sample_family
 from ._generator import STOP_REASONS, GeneratorOutput, GeneratorState, Pose
+from ._gradient import GradientParams, simulate_gradient
+from ._oracle import BLOCKING, OracleParams, OracleResult, oracle
 from ._generator import init as generator_init
 from ._generator import update as generator_update
 from ._indicators import combine as combine_indicators
@@ -42,12 +44,12 @@ from ._trajectory import Trajectory
 
 __all__ = [
     # verbs
-    "fk", "ik", "simulate", "run_batch", "iter_batch", "batch_metrics", "run_sweep", "load_sweep", "parse_sweep",
+    "fk", "ik", "simulate", "oracle", "run_batch", "iter_batch", "batch_metrics", "run_sweep", "load_sweep", "parse_sweep",
     "sample", "sample_paths", "paper_path",
     # parameters and results
     "Settings", "ArmParams", "GeneratorParams", "DriveParams", "MetricParams",
     "Trajectory", "Run", "Metrics", "Sweep", "SweepResult", "SweepError", "RunError",
-    "INDICATOR_NAMES", "STOP_REASONS",
+    "INDICATOR_NAMES", "STOP_REASONS", "OracleResult",
     # namespaces
     "paths", "methods", "stats", "table", "sweeps", "schema",
 ]

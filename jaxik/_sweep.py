@@ -212,12 +212,6 @@ def _family(file: str, where: str, table: Any):
     if not isinstance(name, str) or name not in FAMILIES:
         raise SweepError(f"{file}: {where}.name = {name!r}: unknown family{_suggest(str(name), FAMILIES)}; known: {', '.join(FAMILIES)}")
     known = {f.name for f in fields(FAMILIES[name])}
-    for k, v in params.items():  # numbers only: strings and booleans are refused, not coerced
-        items = v if isinstance(v, list) else [v]
-        if k != "orientation" and any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in items):
-            raise SweepError(f"{file}: {where}.{k} = {v!r}: must be a number or a [low, high] pair of numbers")
-        if k in ("segments", "waypoints") and not isinstance(v, int):
-            raise SweepError(f"{file}: {where}.{k} = {v!r}: must be an integer")
     for k in params:
         if k not in known:
             _unknown(file, where + ".", k, known)
@@ -225,11 +219,9 @@ def _family(file: str, where: str, table: Any):
         ok = {f.name for f in fields(Orientation)}
         if not isinstance(params["orientation"], dict):
             raise SweepError(f"{file}: {where}.orientation must be a table")
-        for k, v in params["orientation"].items():
+        for k in params["orientation"]:
             if k not in ok:
                 _unknown(file, where + ".orientation.", k, ok)
-            if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in (v if isinstance(v, list) else [v])):
-                raise SweepError(f"{file}: {where}.orientation.{k} = {v!r}: must be a number or a [low, high] pair")
     try:
         return family_from_name(name, **params)
     except (TypeError, ValueError, OverflowError) as e:

@@ -1,0 +1,144 @@
+"""Wall time and cell-evaluations/s of the feasibility oracle (``jaxik._oracle.oracle_batch``).
+
+    python benchmarks/bench_oracle.py                       # 512 seed_like paths x 3001 steps, default grid
+    python benchmarks/bench_oracle.py --paths 32            # smaller run (extrapolate linearly in paths)
+    python benchmarks/bench_oracle.py --step-cost           # relay vs gradient step, CPU-µs per traj-step
+
+Rows (paths) are sharded over one CPU device per core with ``shard_map``; inside a device
+they run one after another (``lax.map``), each with its own pruned band. "cells" is the
+number of IK + indicator evaluations actually done (after pruning); "full grid" is
+paths x steps x grid cells, the work without pruning. Prints one JSON line.
+
+Measured 2026-12-16 on the shared 2-core machine (float32, seed_like, default settings,
+1999 grid cells, block 128):
+- 512 paths x 3001 steps: 95.9 s wall + 9.5 s compile at load average 11.4 (process CPU
+  40.9 s); 3.1e8 cells evaluated of 3.07e9 (89.9 % pruned), 3.2 M cells/s wall; 365 of
+  512 paths feasible.
+- 32 paths x 3001 steps at load 3.5: 2.65 s wall (42 s extrapolated to 512);
+  ``--batch-size 8`` 3.67 s (slower: a vmapped group costs its widest band).
+- ``--step-cost`` (2048 rows x 300 steps): relay 0.55, gradient 2.75 CPU-µs per
+  trajectory-step (4.9x; the issue's target is 1.5x).
+- With ``--legacy-fusion`` (``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false``, load 3.3-3.8):
+  512 x 3001 in 31.8 s wall + 1.8 s compile (9.8 M cells/s, the same 365 feasible);
+  32 paths 1.99 s; ``--step-cost`` relay 0.20, gradient 0.24 CPU-µs per step (1.19x).
+  XLA CPU's new fusion emitters compile the IK's forward-mode tangent into code ~20x
+  slower than the primal (two joints' tangents together: 1977 ns against 85 ns an element).
+  But the flag is not free: under it tests/test_gradient.py's float64 slope check fails
+  (23 of 400 poses off the central differences by up to 6e-2), so it is no fix as is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import jax
+
+jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from jax.sharding import PartitionSpec as P  # noqa: E402
+
+import jaxik  # noqa: E402
+from jaxik import _oracle  # noqa: E402
+from jaxik._families import family_from_name  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--paths", type=int, default=512)
+    ap.add_argument("--steps", type=int, default=3001)
+    ap.add_argument("--dt", type=float, default=0.01)
+    ap.add_argument("--family", default="seed_like")
+    ap.add_argument("--block", type=int, default=_oracle.DEFAULT_BLOCK)
+    ap.add_argument("--batch-size", type=int, default=None, help="rows vmapped together inside lax.map")
+    ap.add_argument("--step-cost", action="store_true", help="time the relay and gradient steps instead")
+    ap.add_argument("--legacy-fusion", action="store_true",
+                    help="XLA_FLAGS=--xla_cpu_use_fusion_emitters=false (read when the backend starts)")
+    args = ap.parse_args()
+    if args.legacy_fusion:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
+    if args.step_cost:
+        return step_cost()
+
+    devices = jax.local_devices()
+    n_dev = len(devices)
+    n = -(-args.paths // n_dev) * n_dev
+    fam = family_from_name(args.family)
+    paths = jaxik.sample_family(fam, 0, np.arange(n))
+    settings = jaxik.Settings()
+    table = jaxik.stack_settings([settings] * n)
+    half = _oracle.half_width(settings.gen.q7_dot, settings.arm.q7_max, args.dt, 1)
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("rows",))
+
+    def local(p, s):
+        return _oracle.oracle_batch(p, s, args.steps, args.dt, half=half, block=args.block,
+                                    batch_size=args.batch_size)
+
+    fn = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(P("rows"), P("rows")), out_specs=P("rows"),
+                               check_vma=False))
+    t0 = time.perf_counter()
+    compiled = fn.lower(paths, table).compile()
+    t_compile = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    cpu0 = time.process_time()
+    out = jax.block_until_ready(compiled(paths, table))
+    wall = time.perf_counter() - t0
+    cpu = time.process_time() - cpu0
+    cells = float(np.sum(np.asarray(out.cells_evaluated, np.float64)))
+    full = float(n) * args.steps * (2 * (half - 2) + 1)  # the clean-able cells |q7| < q7_max
+    res = {
+        "paths": n, "steps": args.steps, "family": args.family, "devices": n_dev, "block": args.block,
+        "batch_size": args.batch_size, "grid_cells": 2 * (half - 2) + 1,
+        "compile_s": round(t_compile, 2), "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
+        "cells_evaluated": cells, "full_grid_cells": full, "pruned_fraction": round(1 - cells / full, 4),
+        "cells_per_s": round(cells / wall), "full_grid_cells_per_s": round(full / wall),
+        "feasible": int(np.sum(np.asarray(out.feasible))),
+        "wall_s_for_512": round(wall * 512 / n, 1),
+        "load_avg": os.getloadavg(), "dtype": str(jnp.zeros(()).dtype), "xla_flags": os.environ.get("XLA_FLAGS", ""),
+    }
+    print(json.dumps(res))
+
+
+def step_cost(batch: int = 2048, steps: int = 300, repeats: int = 3):
+    """Relay (3 IK) vs gradient (1 IK + its tangent) step, vmapped over rows, scanned over time."""
+    from jaxik import _generator, _gradient
+
+    traj = jaxik.sample_paths("seed_like", 0, np.arange(batch), steps, 0.01)
+    settings = jaxik.Settings()
+    params = _gradient.GradientParams()
+    poses = jaxik.Pose(*(jnp.swapaxes(x, 0, 1) for x in (traj.r, traj.a, traj.b)))  # time-major
+
+    def run(kind):
+        def body(st, pose):
+            if kind == "relay":
+                st, out = jax.vmap(lambda s, p: _generator.update(s, p, settings.arm, settings.gen, 0.01))(st, pose)
+            else:
+                st, out = jax.vmap(lambda s, p: _gradient.update(s, p, settings, 0.01, params))(st, pose)
+            return st, out.J_total
+        init = _generator.init if kind == "relay" else _gradient.init
+        st0 = jax.vmap(lambda _: init(0.0, jnp.float32) if kind == "relay" else init(jnp.float32))(jnp.arange(batch))
+        return jax.jit(lambda st, p: jax.lax.scan(body, st, p)[1]), st0
+
+    res = {}
+    for kind in ("relay", "gradient"):
+        fn, st0 = run(kind)
+        jax.block_until_ready(fn(st0, poses))
+        best = (np.inf, np.inf)
+        for _ in range(repeats):
+            t0, c0 = time.perf_counter(), time.process_time()
+            jax.block_until_ready(fn(st0, poses))
+            best = min(best, (time.perf_counter() - t0, time.process_time() - c0))
+        res[kind] = {"wall_us_per_step": round(best[0] / (batch * steps) * 1e6, 4),
+                     "cpu_us_per_step": round(best[1] / (batch * steps) * 1e6, 4)}
+    res["gradient_over_relay_cpu"] = round(res["gradient"]["cpu_us_per_step"] / res["relay"]["cpu_us_per_step"], 2)
+    res["load_avg"] = os.getloadavg()
+    res["xla_flags"] = os.environ.get("XLA_FLAGS", "")
+    print(json.dumps(res))
+
+
+if __name__ == "__main__":
+    main()
