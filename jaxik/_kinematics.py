@@ -51,6 +51,8 @@ def _sign(x):
 def _turn(R, axis: int, angle):
     """``R · R_axis(angle)`` with ``R`` as its three columns: a local rotation costs six
     multiply-adds per column pair (a batched 3x3 matmul is a slow library call on CPU)."""
+    # jnp, not fm.sincos: XLA duplicates the FK into each consumer kernel and the
+    # polynomial, "cheap" to it, is duplicated more: 1.35x slower step (benchmarks/README.md).
     c, s = jnp.cos(angle), jnp.sin(angle)
     x, y, z = R
     if axis == 0:
@@ -65,7 +67,7 @@ def _dot(u, v):
 
 
 def _cross(u, v):
-    return jnp.stack([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
+    return (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
 
 
 def _chain(q, q7, arm: ArmParams):
@@ -127,6 +129,17 @@ def ik(
         of reach (``|g3/hypot(g1, g2)| > 1`` beyond rounding) ``reachable`` is False and
         ``q`` is NaN: never a silently clipped wrong pose.
     """
+    q, reachable = ik_joints(r, a, b, q7, arm)
+    return jnp.where(reachable, jnp.stack(q), jnp.nan), reachable
+
+
+def ik_joints(r, a, b, q7, arm: ArmParams):
+    """:func:`ik` with the six joints as separate scalars ``(q1, ..., q6)``.
+
+    For callers that use the joints one by one (the generator's probes): under ``vmap``
+    each joint stays a ``(B,)`` array and no ``(B, 6)`` stack, whose size-6 minor axis
+    XLA does not vectorize, is formed unless asked for.
+    """
     r = jnp.asarray(r)
     dtype = jnp.result_type(r, a, b, q7, jnp.float32)
     r, a, b = (jnp.asarray(v, dtype) for v in (r, a, b))
@@ -143,36 +156,40 @@ def ik(
     # angles formula (2) takes, so the IK costs six atan2 and no sin/cos; each angle is
     # then atan2 of its own (sin, cos), which lands in (-π, π] with no wrapping and is
     # equal to the MODEL.md forms (wrap(arcsin(.) - atan2(.)), φ - q2, ±arccos(.)).
-    rho = jnp.hypot(wx, wy)
+    # Each normalisation is one reciprocal and multiplies (a division is a fusion
+    # boundary for XLA and ~10x a multiply): 1 ulp from dividing each term.
+    rho = fm.hypot(wx, wy)
     on_axis = rho == 0  # first singular position: q1 = atan2(0, 0) = 0
-    s1 = jnp.where(on_axis, 0, -wx / jnp.where(on_axis, 1, rho))
-    c1 = jnp.where(on_axis, 1, wy / jnp.where(on_axis, 1, rho))
+    inv_rho = 1 / jnp.where(on_axis, 1, rho)
+    s1 = jnp.where(on_axis, 0, -wx * inv_rho)
+    c1 = jnp.where(on_axis, 1, wy * inv_rho)
     q1 = fm.atan2(-wx, wy)
 
     # f1 = (W_z - L1)/L3 (the seed's r_x is a misprint), f3 = hypot(W_x, W_y)/L3.
-    f1 = (wz - arm.L1) / arm.L3
-    f2 = -arm.L2 / arm.L3
-    f3 = rho / arm.L3
+    inv_l3 = 1 / arm.L3
+    f1 = (wz - arm.L1) * inv_l3
+    f2 = -arm.L2 * inv_l3
+    f3 = rho * inv_l3
     g1 = 2 * f1 * f2
     g2 = 2 * f2 * f3
     g3 = 1 - f1 * f1 - f2 * f2 - f3 * f3
-    h = jnp.hypot(g1, g2)
-    h_safe = jnp.where(h > 0, h, 1)
-    ratio = g3 / h_safe
+    h = fm.hypot(g1, g2)
+    inv_h = 1 / jnp.where(h > 0, h, 1)
+    ratio = g3 * inv_h
     reachable = (h > 0) & (jnp.abs(ratio) <= 1 + reach_tolerance(dtype))
     ratio = jnp.clip(ratio, -1, 1)
 
     # q2 = arcsin(ratio) - ψ with ψ = atan2(g2, g1): its sine and cosine by subtraction.
-    cos_psi, sin_psi = g1 / h_safe, g2 / h_safe
+    cos_psi, sin_psi = g1 * inv_h, g2 * inv_h
     root = jnp.sqrt((1 - ratio) * (1 + ratio))
     s2 = ratio * cos_psi - root * sin_psi
     c2 = root * cos_psi + ratio * sin_psi
     q2 = fm.atan2(s2, c2)
     # φ = q2 + q3 = atan2(f1 + f2 sin q2, f3 + f2 cos q2).
     sp_, cp_ = f1 + f2 * s2, f3 + f2 * c2
-    n_phi = jnp.hypot(sp_, cp_)
-    n_phi = jnp.where(n_phi > 0, n_phi, 1)
-    sp, cp = sp_ / n_phi, cp_ / n_phi
+    n_phi = fm.hypot(sp_, cp_)
+    inv_phi = 1 / jnp.where(n_phi > 0, n_phi, 1)
+    sp, cp = sp_ * inv_phi, cp_ * inv_phi
     q3 = fm.atan2(sp * c2 - cp * s2, cp * c2 + sp * s2)
 
     # sign(α), α = wrap(atan2(-a_x, a_y) - q1): the sign of sin α · |a_xy|, which is
@@ -188,7 +205,7 @@ def ik(
     # sign(α) sign(k cos φ) arccos(num4 / sin q5) and sign(β) arccos(b·c), well-conditioned.
     uz = cp * az - sp * (ay * c1 - ax * s1)
     c5 = -ax * s1 * cp + ay * c1 * cp + az * sp
-    abs_sin5 = jnp.hypot(num4, uz)
+    abs_sin5 = fm.hypot(num4, uz)
     q5 = s_alpha * fm.atan2(abs_sin5, c5)
     # Third singular position: q4 = 0, q6 takes the roll. The threshold sits far above
     # the rounding of abs_sin5 (~1e-16 / ~1e-7) so that no evaluation of this test can
@@ -199,9 +216,8 @@ def ik(
     s4 = jnp.where(singular, 0, s_alpha * uz * inv)
     q4 = _sign(s4) * fm.atan2(jnp.abs(s4), c4)  # sign(0) = +1: +π, never −π
 
-    c = jnp.stack([c1 * s4 + s1 * sp * c4, s1 * s4 - c1 * sp * c4, cp * c4])  # joint-5 axis e5
+    c = (c1 * s4 + s1 * sp * c4, s1 * s4 - c1 * sp * c4, cp * c4)  # joint-5 axis e5
     beta = _dot(_cross(c, b), a)  # full triple product (MODEL.md): sin q6
     q6 = _sign(beta) * fm.atan2(jnp.abs(beta), _dot(b, c))  # sign(β) arccos(b·c)
 
-    q = jnp.stack([q1, q2, q3, q4, q5, q6])
-    return jnp.where(reachable, q, jnp.nan), reachable
+    return (q1, q2, q3, q4, q5, q6), reachable
