@@ -103,7 +103,70 @@ def _patch_probes_unrolled():
     G.jax = NoVmap()
 
 
-PATCHES = {"fast_trig": _patch_fast_trig, "exact_math": _patch_exact_math, "probes_unrolled": _patch_probes_unrolled}
+def _pair_metrics_skip_probes(paths, settings, steps, dt, unroll):
+    """Prototype of ``jaxik._batch._pair_metrics`` that skips the J± probes of a step
+    when no row of the (per-device) batch needs them (``generator.needs_side_probes``):
+    the step is split at the batch level into probe_here → ``lax.cond(any(need), J±)``
+    → decide + metrics. Metrics are bitwise those of the engine (J± never reach them)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxik import _generator as G
+    from jaxik import _metrics as M
+    from jaxik import _step
+    from jaxik._params import cast_floats
+    from jaxik._paths import arc_length_at, evaluate
+
+    dtype = paths.orientation.a0.dtype
+    settings = cast_floats(settings, dtype)
+    dt = jnp.asarray(dt, dtype)
+    batch = paths.orientation.angle.shape[0]
+    carry0 = jax.vmap(lambda _: _step.init(dtype))(jnp.arange(batch))
+
+    def stage1(carry, path, st, t):
+        s = arc_length_at(path, t, st.tool_speed)
+        pose = evaluate(path, s)
+        here = G.probe_here(carry.gen, pose, st.arm, st.gen)
+        return s, pose, here, G.needs_side_probes(carry.gen, here, st.gen)
+
+    def stage3(carry, st, s, pose, here, jp, jm, k, t):
+        gen_state, out = G.decide(carry.gen, here, jp, jm, st.gen, dt)
+        m_state, _ = M.update(carry.metrics, out, pose.r, pose.a, s, k, t, st.gen.J_th,
+                              st.arm, st.drive, st.metric, dt)
+        return _step.Carry(gen=gen_state, metrics=m_state)
+
+    def body(carry, k):
+        t = k.astype(dtype) * dt
+        s, pose, here, need = jax.vmap(stage1, in_axes=(0, 0, 0, None))(carry, paths, settings, t)
+        inf = jnp.full((batch,), jnp.inf, dtype)
+        jp, jm = jax.lax.cond(
+            jnp.any(need),
+            lambda: jax.vmap(G.side_probes)(carry.gen, pose, settings.arm, settings.gen),
+            lambda: (inf, inf),
+        )
+        carry = jax.vmap(stage3, in_axes=(0, 0, 0, 0, 0, 0, 0, None, None))(
+            carry, settings, s, pose, here, jp, jm, k, t)
+        return carry, None
+
+    carry, _ = jax.lax.scan(body, carry0, jnp.arange(steps, dtype=jnp.int32), unroll=unroll)
+    t_end = jnp.asarray(steps - 1, dtype) * dt
+    s_end = jax.vmap(lambda p, v: arc_length_at(p, t_end, v))(paths, settings.tool_speed)
+    return jax.vmap(lambda c, se: _step.finish(c, se, t_end, dt))(carry, s_end)
+
+
+def _patch_skip_probes():
+    """Experiment: the batch kernel with ``_pair_metrics_skip_probes`` (run_batch and
+    batch_metrics both go through ``_batch._pair_metrics``)."""
+    import jax
+
+    import jaxik._batch as Bt
+
+    Bt._pair_metrics = _pair_metrics_skip_probes
+    Bt._pair_metrics_jit = jax.jit(_pair_metrics_skip_probes, static_argnums=(2, 3, 4))
+    Bt._chunk_runner.cache_clear()
+
+
+PATCHES = {"skip_probes": _patch_skip_probes, "fast_trig": _patch_fast_trig, "exact_math": _patch_exact_math, "probes_unrolled": _patch_probes_unrolled}
 
 
 def _batch(jax, B, dtype):
@@ -228,6 +291,8 @@ def _run_step_kernel(cfg):
 def _run_run_batch(cfg):
     """kind = run_batch: the product entry point (in-kernel families, shard_map, DataFrame)."""
     jax = _setup_jax(cfg)
+    for p in cfg.get("patches", []):
+        PATCHES[p]()
     import jaxik
 
     B, T = cfg["B"], cfg["T"]

@@ -70,18 +70,53 @@ def probe(pose: Pose, q7, arm: ArmParams, gen: GeneratorParams):
     return q, ok, J, combine(J, gen.indicators, ok)
 
 
+class Probe(NamedTuple):
+    """The probe at the base's own position ``q7_k`` (what a step emits)."""
+
+    q: Float[Array, "6"]
+    reachable: Bool[Array, ""]
+    J: Float[Array, "6"]
+    J_total: Float[Array, ""]
+
+
+def probe_here(state: GeneratorState, pose: Pose, arm: ArmParams, gen: GeneratorParams) -> Probe:
+    """Stage 1 of :func:`update`: IK and indicators at ``q7_k``."""
+    return Probe(*probe(pose, state.q7, arm, cast_floats(gen, state.q7.dtype)))
+
+
+def needs_side_probes(state: GeneratorState, here: Probe, gen: GeneratorParams) -> Bool[Array, ""]:
+    """Whether ``J±`` can change this step's decision: the relay is active, the pose
+    reachable and ``J > J_th``. Where False, :func:`decide` gives the same result for any
+    ``J±``, so a batch in which no row needs them may skip their two IK solutions."""
+    gen = cast_floats(gen, state.q7.dtype)
+    return gen.enabled & ~state.stopped & here.reachable & (here.J_total > gen.J_th)
+
+
+def side_probes(state: GeneratorState, pose: Pose, arm: ArmParams, gen: GeneratorParams):
+    """Stage 2 of :func:`update`: ``(J+, J−)``, the combined J at ``q7_k ± Δq7``."""
+    gen = cast_floats(gen, state.q7.dtype)
+    return (probe(pose, state.q7 + gen.dq7, arm, gen)[3], probe(pose, state.q7 - gen.dq7, arm, gen)[3])
+
+
 def update(
     state: GeneratorState, pose: Pose, arm: ArmParams, gen: GeneratorParams, dt
 ) -> tuple[GeneratorState, GeneratorOutput]:
     """One step of the relay rule for one pose and one setting."""
+    # Three separate probes, not a vmap over them: batched at the edge, a size-3 axis
+    # would be innermost and stop XLA vectorizing the IK (benchmarks/README.md).
+    here = probe_here(state, pose, arm, gen)
+    Jp, Jm = side_probes(state, pose, arm, gen)
+    return decide(state, here, Jp, Jm, gen, dt)
+
+
+def decide(
+    state: GeneratorState, here: Probe, Jp, Jm, gen: GeneratorParams, dt
+) -> tuple[GeneratorState, GeneratorOutput]:
+    """Stage 3 of :func:`update`: the relay rule from the three probes' results."""
     dtype = state.q7.dtype
     gen = cast_floats(gen, dtype)
     q7 = state.q7
-    # Three separate probes, not a vmap over them: batched at the edge, a size-3 axis
-    # would be innermost and stop XLA vectorizing the IK (benchmarks/README.md).
-    q, ok, J, Jt = probe(pose, q7, arm, gen)
-    Jp = probe(pose, q7 + gen.dq7, arm, gen)[3]
-    Jm = probe(pose, q7 - gen.dq7, arm, gen)[3]
+    q, ok, J, Jt = here
 
     over = Jt > gen.J_th
     better = jnp.minimum(Jp, Jm) < Jt

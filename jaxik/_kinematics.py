@@ -48,18 +48,30 @@ def _sign(x):
     return jnp.where(x >= 0, 1.0, -1.0).astype(x.dtype)
 
 
+def _sincos(x):
+    # The polynomial of _fastmath in float32: XLA's CPU sin/cos are scalar library
+    # calls, and with every FK component its own (B,) array the polynomial vectorizes
+    # (with (B, 3) vectors it was duplicated into unvectorized kernels and cost more).
+    return fm.sincos(x)
+
+
+def _lin(c, u, s, v):
+    """``c·u + s·v`` for 3-vectors held as tuples of scalars."""
+    return tuple(c * ui + s * vi for ui, vi in zip(u, v))
+
+
 def _turn(R, axis: int, angle):
-    """``R · R_axis(angle)`` with ``R`` as its three columns: a local rotation costs six
-    multiply-adds per column pair (a batched 3x3 matmul is a slow library call on CPU)."""
-    # jnp, not fm.sincos: XLA duplicates the FK into each consumer kernel and the
-    # polynomial, "cheap" to it, is duplicated more: 1.35x slower step (benchmarks/README.md).
-    c, s = jnp.cos(angle), jnp.sin(angle)
+    """``R · R_axis(angle)`` with ``R`` as its three columns, each a tuple of three
+    scalars: a local rotation costs six multiply-adds per column pair, and under ``vmap``
+    every component is its own ``(B,)`` array (a ``(B, 3)`` stack has a size-3 minor
+    axis, which XLA does not vectorize)."""
+    s, c = _sincos(angle)
     x, y, z = R
     if axis == 0:
-        return (x, c * y + s * z, c * z - s * y)
+        return (x, _lin(c, y, s, z), _lin(c, z, -s, y))
     if axis == 1:
-        return (c * x - s * z, y, s * x + c * z)
-    return (c * x + s * y, c * y - s * x, z)
+        return (_lin(c, x, -s, z), y, _lin(s, x, c, z))
+    return (_lin(c, x, s, y), _lin(c, y, -s, x), z)
 
 
 def _dot(u, v):
@@ -71,22 +83,23 @@ def _cross(u, v):
 
 
 def _chain(q, q7, arm: ArmParams):
-    """Origins of the chain's frames and the final rotation, in ``Oxyz``."""
+    """Origins of the chain's frames and the final rotation's columns, in ``Oxyz``, every
+    vector a tuple of three scalars."""
     dtype = jnp.result_type(q, q7)
     arm = cast_floats(arm, dtype)
     z = jnp.zeros((), dtype)
-    base = jnp.stack([q7, z, z])
-    shoulder = base + jnp.stack([z, z, arm.L1])
-    o = jnp.ones((), dtype)
-    R = (jnp.stack([o, z, z]), jnp.stack([z, o, z]), jnp.stack([z, z, o]))
-    R = _turn(_turn(R, 2, q[0]), 0, q[1])
-    elbow = shoulder + R[1] * arm.L2
+    base = (q7, z, z)
+    shoulder = (q7, z, arm.L1)
+    s1, c1 = _sincos(q[0])
+    R = ((c1, s1, z), (-s1, c1, z), (z, z, z + 1))  # Rz(q1)
+    R = _turn(R, 0, q[1])
+    elbow = _lin(1, shoulder, arm.L2, R[1])
     R = _turn(R, 0, q[2])
-    wrist = elbow + R[1] * arm.L3
+    wrist = _lin(1, elbow, arm.L3, R[1])
     R = _turn(_turn(R, 1, q[3]), 2, q[4])
-    tool = wrist + R[1] * arm.L4
+    tool = _lin(1, wrist, arm.L4, R[1])
     R = _turn(R, 1, q[5])
-    return jnp.stack([base, shoulder, elbow, wrist, tool]), R
+    return (base, shoulder, elbow, wrist, tool), R
 
 
 def fk(
@@ -100,13 +113,14 @@ def fk(
     q = jnp.asarray(q)
     q7 = jnp.asarray(q7, q.dtype)
     points, R = _chain(q, q7, arm)
-    return points[4], R[1], R[2]
+    return jnp.stack(points[4]), jnp.stack(R[1]), jnp.stack(R[2])
 
 
 def joint_points(q: Float[Array, "6"], q7: Float[Array, ""], arm: ArmParams) -> Float[Array, "5 3"]:
     """Base ``O'``, shoulder, elbow, wrist point W and tool point r, in ``Oxyz``."""
     q = jnp.asarray(q)
-    return _chain(q, jnp.asarray(q7, q.dtype), arm)[0]
+    points, _ = _chain(q, jnp.asarray(q7, q.dtype), arm)
+    return jnp.stack([jnp.stack(p) for p in points])
 
 
 def ik(
