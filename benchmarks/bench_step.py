@@ -39,7 +39,11 @@ def _setup_jax(cfg):
     """Configure JAX before its backends start (device count must precede any use)."""
     import jax
 
-    jax.config.update("jax_num_cpu_devices", int(cfg.get("devices", 1)))
+    if cfg.get("platform") == "gpu":
+        jax.config.update("jax_platforms", "cuda")
+    else:
+        jax.config.update("jax_platforms", "cpu")
+        jax.config.update("jax_num_cpu_devices", int(cfg.get("devices", 1)))
     if cfg.get("dtype") == "float64":
         jax.config.update("jax_enable_x64", True)
     return jax
@@ -79,28 +83,23 @@ def _patch_exact_math():
     fm.atan2, fm.arccos, fm.arcsin = jnp.arctan2, jnp.arccos, jnp.arcsin
 
 
-def _patch_probes_unrolled():
-    """Experiment: the three IK probes of a step as three calls instead of a vmap over a
-    probe axis (which, under the batch vmap, makes the probe axis of size 3 the minor,
-    unvectorizable dimension of every IK array)."""
-    import jax
+def _patch_ori_asin():
+    """Experiment: the orientation error of ``_metrics.update`` with ``_fastmath.arcsin``
+    (XLA's CPU ``asin`` is a scalar library call); stands for a one-line patch there."""
+    import types
+
     import jax.numpy as jnp
 
-    import jaxik._generator as G
+    import jaxik._metrics as M
+    from jaxik import _fastmath as fm
 
-    class NoVmap:
+    class FastAsin(types.ModuleType):
         def __getattr__(self, name):
-            return getattr(jax, name)
+            return getattr(jnp, name)
 
-        @staticmethod
-        def vmap(f, *args, **kwargs):
-            def g(xs):
-                outs = [f(xs[i]) for i in range(xs.shape[0])]
-                return jax.tree.map(lambda *o: jnp.stack(o), *outs)
-
-            return g
-
-    G.jax = NoVmap()
+    proxy = FastAsin("jnp_fast_asin")
+    proxy.arcsin = fm.arcsin
+    M.jnp = proxy
 
 
 def _pair_metrics_skip_probes(paths, settings, steps, dt, unroll):
@@ -166,7 +165,8 @@ def _patch_skip_probes():
     Bt._chunk_runner.cache_clear()
 
 
-PATCHES = {"skip_probes": _patch_skip_probes, "fast_trig": _patch_fast_trig, "exact_math": _patch_exact_math, "probes_unrolled": _patch_probes_unrolled}
+PATCHES = {"skip_probes": _patch_skip_probes, "ori_asin": _patch_ori_asin, "fast_trig": _patch_fast_trig,
+           "exact_math": _patch_exact_math}
 
 
 def _batch(jax, B, dtype):
@@ -285,7 +285,18 @@ def _run_step_kernel(cfg):
     compiled = fn.lower(paths, settings).compile()
     compile_s = time.perf_counter() - t0
     wall, cpu, m = _timed(compiled, (paths, settings), cfg.get("reps", 2))
-    return dict(compile_s=compile_s, run_s=wall, cpu_s=cpu, steps_per_s=B * T / wall, fingerprint=_fingerprint(m))
+    return dict(compile_s=compile_s, run_s=wall, cpu_s=cpu, steps_per_s=B * T / wall, fingerprint=_fingerprint(m),
+                fusions=_fusions(compiled), device=_device_name(jax))
+
+
+def _fusions(compiled):
+    """Fused kernels in the optimized HLO (nearly all of them run once per time step)."""
+    return compiled.as_text().count(" fusion(")
+
+
+def _device_name(jax):
+    d = jax.devices()[0]
+    return f"{d.platform}:{getattr(d, 'device_kind', '?')} x{jax.device_count()}"
 
 
 def _run_run_batch(cfg):
@@ -300,12 +311,16 @@ def _run_run_batch(cfg):
     t0 = time.perf_counter()
     jaxik.run_batch(**kw)
     first = time.perf_counter() - t0
-    c0, t0 = time.process_time(), time.perf_counter()
-    df = jaxik.run_batch(**kw)
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    wall = None
+    for _ in range(cfg.get("reps", 2)):  # best warm run: the machine may be shared
+        c0, t0 = time.process_time(), time.perf_counter()
+        df = jaxik.run_batch(**kw)
+        w, c = time.perf_counter() - t0, time.process_time() - c0
+        if wall is None or w < wall:
+            wall, cpu = w, c
     return dict(compile_s=max(first - wall, 0.0), run_s=wall, cpu_s=cpu, steps_per_s=B * T / wall,
                 fingerprint={"n_emitted": int(df["n_emitted"].sum()), "completed": int(df["completed"].sum())},
-                devices_seen=jax.local_device_count())
+                devices_seen=jax.local_device_count(), device=_device_name(jax))
 
 
 def _run_numpy(cfg):
@@ -371,12 +386,21 @@ def _run_ik(cfg):
     dtype = jnp.dtype(cfg["dtype"])
     arm = jaxik.ArmParams()
     args = tuple(jnp.asarray(x, dtype) for x in (r, a, b, q7))
-    fn = jax.jit(jax.vmap(lambda r, a, b, q7: jaxik.ik(r, a, b, q7, arm)))
+    fn = jax.vmap(lambda r, a, b, q7: jaxik.ik(r, a, b, q7, arm))
+    if jax.device_count() > 1:  # one shard of the poses per device (host devices = cores)
+        import numpy as np
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+
+        mesh = Mesh(np.asarray(jax.devices()), ("rows",))
+        fn = jax.shard_map(fn, mesh=mesh, in_specs=P("rows"), out_specs=P("rows"), check_vma=False)
+        args = jax.device_put(args, NamedSharding(mesh, P("rows")))
+    fn = jax.jit(fn)
     t0 = time.perf_counter()
     compiled = fn.lower(*args).compile()
     compile_s = time.perf_counter() - t0
     wall, cpu, _ = _timed(compiled, args, 5)
-    return dict(compile_s=compile_s, run_s=wall, cpu_s=cpu, ik_per_s=n / wall)
+    return dict(compile_s=compile_s, run_s=wall, cpu_s=cpu, ik_per_s=n / wall, fusions=_fusions(compiled),
+                device=_device_name(jax))
 
 
 def _run_prims(cfg):
@@ -487,11 +511,14 @@ def worker_main(cfg):
 # ====================================================================== driver side
 def run_config(cfg, timeout):
     env = dict(os.environ)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    # cfg["root"]: the source tree whose jaxik this row measures (--baseline); this
+    # checkout's by default. The worker code itself is always this file.
+    root = cfg.get("root", str(ROOT))
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
     t0 = time.perf_counter()
     try:
         proc = subprocess.run([sys.executable, __file__, "--worker", json.dumps(cfg)], capture_output=True,
-                              text=True, timeout=timeout, env=env)
+                              text=True, timeout=timeout, env=env, cwd=root)
     except subprocess.TimeoutExpired:
         return dict(cfg, error=f"timeout after {timeout} s")
     res = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")]
@@ -509,18 +536,20 @@ def run_config(cfg, timeout):
 def plan(args):
     B, T, Tn, Tl = args.batch, args.steps, args.numpy_steps, args.layout_steps
     f32 = dict(dtype="float32", B=B, T=T)
+    exp = ["skip_probes", "ori_asin"]
     main = [
+        dict(name="run_batch f32, 2 host devices", kind="run_batch", devices=2, **f32),
+        dict(name="run_batch f32, 2 host devices + skip_probes", kind="run_batch", devices=2, patches=["skip_probes"], **f32),
+        dict(name="run_batch f32, 2 host devices + skip_probes + ori_asin", kind="run_batch", devices=2, patches=exp, **f32),
         dict(name="engine f32", kind="engine", **f32),
         dict(name="engine f64", kind="engine", dtype="float64", B=B, T=T),
-        dict(name="engine f32 + probes_unrolled (experiment)", kind="engine", patches=["probes_unrolled"], **f32),
-        dict(name="engine f32 unroll 1", kind="engine", unroll=1, **f32),
-        dict(name="run_batch f32, 2 host devices", kind="run_batch", devices=2, **f32),
         dict(name="numpy reference f64", kind="numpy", dtype="float64", B=B, T=Tn),
         dict(name=f"memory: engine f32 B={args.mem_batch} T={T}", kind="engine", dtype="float32", B=args.mem_batch, T=T, reps=1),
         dict(name=f"memory: engine f32 B={args.mem_batch} T={10 * T}", kind="engine", dtype="float32", B=args.mem_batch, T=10 * T, reps=1),
-        dict(name="IK f32 (fast math)", kind="ik", dtype="float32", N=args.ik_poses),
-        dict(name="IK f32 (XLA atan2)", kind="ik", dtype="float32", N=args.ik_poses, patches=["exact_math"]),
-        dict(name="IK f64", kind="ik", dtype="float64", N=args.ik_poses),
+        dict(name="IK f32 (fast math), 2 host devices", kind="ik", dtype="float32", N=args.ik_poses, devices=2),
+        dict(name="IK f32 (fast math), 1 device", kind="ik", dtype="float32", N=args.ik_poses),
+        dict(name="IK f32 (XLA atan2), 1 device", kind="ik", dtype="float32", N=args.ik_poses, patches=["exact_math"]),
+        dict(name="IK f64, 1 device", kind="ik", dtype="float64", N=args.ik_poses),
         dict(name="IK numpy f64", kind="ik", dtype="float64", N=args.ik_poses, numpy=True),
         dict(name="primitives (10^7 elements)", kind="prims", dtype="float32", N=args.prim_elements),
     ]
@@ -538,52 +567,113 @@ def plan(args):
                                 layout="scan_vmap", unroll=u, shard=True, devices=2, **lt))
         layouts.append(dict(name=f"engine f32 (same T){tag}", kind="engine", **lt))
         if not lp:
-            for p in (["fast_trig"], ["probes_unrolled"], ["probes_unrolled", "fast_trig"]):
+            for p in (["fast_trig"], ["skip_probes"], ["ori_asin"], exp):
                 layouts.append(dict(name="engine f32 + " + " + ".join(p), kind="engine", **dict(lt, patches=p)))
+        for b in (1024, 16384):  # tile per device: rows per chunk / 2
+            layouts.append(dict(name=f"run_batch f32, 2 host devices, chunk {b}", kind="run_batch", devices=2,
+                                dtype="float32", B=b, T=max(2, B * Tl // b)))
     prof = []
     if args.profile:
         for p in args.profile_patches.split(";"):
             p = [x for x in p.split(",") if x]
             prof.append(dict(name="profile engine f32" + "".join(" + " + x for x in p), kind="profile",
                              dtype="float32", B=B, T=args.profile_steps, patches=p))
-    return ([] if args.no_main else main) + layouts + prof
+    configs = ([] if args.no_main else main) + layouts + prof
+    if args.baseline:
+        # Side by side: every row also against another checkout's jaxik (e.g. the
+        # integration branch), run right after it so both see the same machine load.
+        base = os.path.abspath(args.baseline)
+        configs = [c for cfg in configs for c in (cfg, dict(cfg, name=cfg["name"] + " [baseline]", root=base))
+                   if not (c.get("root") and c.get("patches"))]
+    return configs
+
+
+def plan_gpu(args, n):
+    """The same measurements on the ``n`` GPUs: 10^4..10^6 rows per device (T = --gpu-steps)."""
+    T = args.gpu_steps
+    out = []
+    for per in (10**4, 10**5, 10**6):
+        out.append(dict(name=f"run_batch f32, {per} rows/device", kind="run_batch", platform="gpu",
+                        dtype="float32", B=per * n, T=T))
+    for per in (10**4, 10**5, 10**6):
+        out.append(dict(name=f"IK f32, {per} poses/device", kind="ik", platform="gpu", dtype="float32", N=per * n))
+    out.append(dict(name="run_batch f64, 10^5 rows/device", kind="run_batch", platform="gpu", dtype="float64",
+                    B=10**5 * n, T=T))
+    return out
+
+
+def gpu_or_exit():
+    """``(GPU name, count)``, or a clear exit when JAX sees none (no CUDA jaxlib, no device).
+
+    Asked in a subprocess so that this driver never holds GPU memory of its own."""
+    code = "import jax; g = jax.devices('gpu'); print('GPU', len(g), g[0].device_kind)"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("GPU ")]
+    if proc.returncode != 0 or not line:
+        why = (proc.stderr.strip().splitlines() or ["?"])[-1]
+        sys.exit(f"bench_step.py --device gpu: no GPU visible to JAX ({why}). "
+                 "Install jax[cuda12] on a machine with an NVIDIA GPU, or run without --device gpu.")
+    _, n, name = line[0].split(" ", 2)
+    return name, int(n)
 
 
 def fmt_row(r):
     if "error" in r:
-        return f"{r['name']:<48} ERROR: {r['error'][:120]}"
+        return f"{r['name']:<56} ERROR: {r['error'][:120]}"
     rate = r.get("steps_per_s")
     rate_s = f"{rate / 1e6:8.3f} M/s" if rate else (f"{r['ik_per_s'] / 1e6:8.2f} M IK/s" if "ik_per_s" in r else "")
     size = f"B={r.get('B', '')} T={r.get('T', '')}" if "B" in r else (f"N={r['N']}" if "N" in r else "")
     cpu = f"{r['cpu_us_per_step']:6.3f} cpu-us/step" if "cpu_us_per_step" in r else " " * 17
-    return (f"{r['name']:<48} {size:<15} {rate_s:>14} {cpu}  compile {r.get('compile_s', 0):6.1f} s  "
-            f"run {r.get('run_s', 0):7.2f} s (cpu {r.get('cpu_s', 0):7.2f})  RSS {r.get('peak_rss_mb', 0):6.0f} MB")
+    fus = f"  {r['fusions']} fusions" if "fusions" in r else ""
+    return (f"{r['name']:<56} {size:<15} {rate_s:>14} {cpu}  compile {r.get('compile_s', 0):6.1f} s  "
+            f"run {r.get('run_s', 0):7.2f} s (cpu {r.get('cpu_s', 0):7.2f})  RSS {r.get('peak_rss_mb', 0):6.0f} MB"
+            f"{fus}  [{r.get('device', 'numpy')}, load {r.get('load_avg', 0):.1f}]")
 
 
 def summarize(results, args):
     by = {r["name"]: r for r in results}
-    eng, npy = by.get("engine f32", {}), by.get("numpy reference f64", {})
+    rb, npy = by.get("run_batch f32, 2 host devices", {}), by.get("numpy reference f64", {})
+    ik2 = by.get("IK f32 (fast math), 2 host devices", {})
     lines = []
-    if "steps_per_s" in eng:
-        lines.append(f"engine f32: {eng['steps_per_s'] / 1e6:.2f} M trajectory-steps/s wall (target >= 10); "
-                     f"{eng['cpu_us_per_step']:.3f} CPU-us/step, i.e. {2 / eng['cpu_us_per_step']:.2f} M/s "
-                     f"if both cores were its own")
-        if "steps_per_s" in npy:
-            lines.append(f"engine f32 / numpy: {eng['steps_per_s'] / npy['steps_per_s']:.1f}x wall (target >= 5x), "
-                         f"{npy['cpu_us_per_step'] / eng['cpu_us_per_step']:.1f}x in CPU time; "
-                         f"numpy {npy['steps_per_s'] / 1e6:.3f} M/s, {npy['cpu_us_per_step']:.2f} CPU-us/step")
-        lines.append(f"compile (engine f32): {eng['compile_s']:.1f} s (target < 10 s); "
-                     f"peak RSS {eng['peak_rss_mb']:.0f} MB (target < 1024 MB)")
+    for name, r in by.items():
+        if name.startswith("run_batch f32, 2 host devices") and "steps_per_s" in r:
+            lines.append(f"{name}: {r['steps_per_s'] / 1e6:.2f} M trajectory-steps/s (target >= 6), "
+                         f"{r['cpu_us_per_step']:.3f} CPU-us/step, compile {r['compile_s']:.1f} s (target <= 10), "
+                         f"peak RSS {r['peak_rss_mb']:.0f} MB (target < 1024)")
+    if "steps_per_s" in rb and "steps_per_s" in npy:
+        lines.append(f"run_batch / numpy reference: {rb['steps_per_s'] / npy['steps_per_s']:.1f}x wall, "
+                     f"{npy['cpu_us_per_step'] / rb['cpu_us_per_step']:.1f}x in CPU time")
+    if "ik_per_s" in ik2:
+        lines.append(f"IK f32 alone, 2 host devices: {ik2['ik_per_s'] / 1e6:.1f} M/s (target >= 40)")
     m1 = by.get(f"memory: engine f32 B={args.mem_batch} T={args.steps}", {})
     m10 = by.get(f"memory: engine f32 B={args.mem_batch} T={10 * args.steps}", {})
     if "peak_rss_mb" in m1 and "peak_rss_mb" in m10:
         lines.append(f"peak RSS at T and 10 T: {m1['peak_rss_mb']:.0f} MB -> {m10['peak_rss_mb']:.0f} MB "
                      f"({m10['peak_rss_mb'] / m1['peak_rss_mb']:.2f}x)")
+    for r in results:
+        if r["name"].endswith(" [baseline]"):
+            cand = by.get(r["name"][: -len(" [baseline]")], {})
+            key = "steps_per_s" if "steps_per_s" in r else "ik_per_s"
+            if key in r and key in cand:
+                ratio = cand[key] / r[key]
+                cpu = (f", CPU time {r['cpu_us_per_step'] / cand['cpu_us_per_step']:.2f}x"
+                       if "cpu_us_per_step" in r and "cpu_us_per_step" in cand else "")
+                lines.append(f"{cand['name']}: {ratio:.2f}x the baseline (wall){cpu}")
     lay = [r for r in results if r.get("kind") == "local" and "steps_per_s" in r]
     if lay:
         best = max(lay, key=lambda r: r["steps_per_s"])
         lines.append(f"fastest local layout: {best['name']} at {best['steps_per_s'] / 1e6:.2f} M/s")
     return lines
+
+
+def _cpu_model():
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "?"
 
 
 def main(argv=None):
@@ -597,10 +687,15 @@ def main(argv=None):
     ap.add_argument("--ik-poses", type=int, default=1 << 20, help="poses for the IK-alone runs")
     ap.add_argument("--prim-elements", type=int, default=10**7, help="elements for the primitive timings")
     ap.add_argument("--profile-steps", type=int, default=50, help="steps of the profiled run")
-    ap.add_argument("--profile-patches", default=";probes_unrolled",
-                    help="';'-separated patch sets (each ','-separated) to profile, e.g. ';probes_unrolled,fast_trig'")
+    ap.add_argument("--profile-patches", default=";skip_probes,ori_asin",
+                    help="';'-separated patch sets (each ','-separated) to profile, e.g. ';skip_probes,ori_asin'")
     ap.add_argument("--layout-patches", default="",
-                    help="','-separated experimental patches applied to every layout run (e.g. probes_unrolled)")
+                    help="','-separated experimental patches applied to every layout run (e.g. skip_probes)")
+    ap.add_argument("--baseline", metavar="ROOT",
+                    help="also run every row against the jaxik of this checkout (e.g. /work/main), side by side")
+    ap.add_argument("--device", choices=("cpu", "gpu"), default="cpu",
+                    help="gpu: the run_batch and IK measurements on the GPUs, 10^4..10^6 rows per device")
+    ap.add_argument("--gpu-steps", type=int, default=1000, help="time steps T of the GPU run_batch rows")
     ap.add_argument("--layouts", action="store_true", help="also time layouts, unrolls, sharding, math variants")
     ap.add_argument("--profile", action="store_true", help="also profile which fused kernels dominate")
     ap.add_argument("--no-main", action="store_true", help="skip the main table (with --layouts / --profile)")
@@ -615,11 +710,14 @@ def main(argv=None):
     if args.quick:
         args.batch, args.steps, args.numpy_steps, args.layout_steps = 256, 100, 20, 50
         args.mem_batch, args.ik_poses, args.prim_elements, args.profile_steps = 64, 1 << 14, 10**5, 10
-    configs = plan(args)
+    gpu = gpu_or_exit() if args.device == "gpu" else None
+    configs = plan_gpu(args, gpu[1]) if gpu else plan(args)
     if args.only:
         configs = [c for c in configs if args.only in c["name"]]
-    meta = dict(load_avg_start=os.getloadavg(), cpus=os.cpu_count(), argv=sys.argv[1:],
-                started=time.strftime("%Y-%m-%d %H:%M:%S"))
+    meta = dict(load_avg_start=os.getloadavg(), cpus=os.cpu_count(), argv=sys.argv[1:], gpu=gpu,
+                cpu_model=_cpu_model(), started=time.strftime("%Y-%m-%d %H:%M:%S %Z"))
+    print(f"# {meta['started']}  {meta['cpu_model']} x{meta['cpus']}  GPU {gpu or 'none'}  "
+          f"load {meta['load_avg_start']}", flush=True)
     results = []
     for cfg in configs:
         res = run_config(cfg, args.timeout)
