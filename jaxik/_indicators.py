@@ -36,7 +36,11 @@ def indicators(
     q = jnp.asarray(q)
     arm = cast_floats(arm, q.dtype)
     pi = np.pi
-    j1 = jnp.maximum(jnp.max(jnp.abs(q) / arm.q_max), jnp.abs(q7) / arm.q7_max)
+    # Five elementwise maxima, not a max-reduction: under vmap the reduction is over a
+    # size-6 minor axis, which XLA CPU hands to a library kernel (~3x slower here).
+    j1 = jnp.abs(q7) / arm.q7_max
+    for i in range(6):
+        j1 = jnp.maximum(j1, jnp.abs(q[i]) / arm.q_max[..., i])
     rho_r = jnp.hypot(r[0] - q7, r[1])
     j2 = (2 - jnp.hypot(a[0], a[1]) - rho_r / (arm.L2 + arm.L3 + arm.L4)) / 2
     aq2, aq3, aq5 = jnp.abs(q[1]), jnp.abs(q[2]), jnp.abs(q[4])
