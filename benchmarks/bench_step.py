@@ -455,6 +455,7 @@ def _run_profile(cfg):
     jax = _setup_jax(cfg)
     for p in cfg.get("patches", []):
         PATCHES[p]()
+    _scope_stages(jax)
     import jax.numpy as jnp
 
     import jaxik
@@ -483,19 +484,69 @@ def _run_profile(cfg):
             if not line.name.startswith("tf_XLA"):
                 continue
             for ev in line.events:
-                if "ThunkExecutor" in ev.name or ev.name.startswith("while"):
+                # while/cond regions contain the kernels they run: counting both would double them
+                if "ThunkExecutor" in ev.name or ev.name.startswith(("while", "cond")):
                     continue
                 total[ev.name] += ev.duration_ns
     shutil.rmtree(tmp, ignore_errors=True)
     calls = dict(re.findall(r"%(\S+) = \S+ fusion\([^\n]*calls=%([^,\s]+)", hlo))
     comps = {m.group(1): m.group(2) for m in re.finditer(r"\n%(\S+) \([^\n]*\{\n(.*?)\n\}", hlo, re.S)}
+    # Time by stage: each kernel's time split over the stages (named scopes) of its ops.
+    by_stage = collections.Counter()
+    for name, ns in total.items():
+        body = comps.get(calls.get(name, ""), "")
+        names = re.findall(r'op_name="([^"]+)"', body)
+        # a scope appears as ".../ik_probe/..." or, under vmap, ".../vmap(ik_probe)/..."
+        tags = [next((st for st in STAGES if re.search(rf"[/(]{st}([/)]|$)", n)), "other") for n in names]
+        if not tags:
+            by_stage["copies, loop control" if not name.startswith("end:") else "other"] += ns
+            continue
+        for tag, k in collections.Counter(tags).items():
+            by_stage[tag] += ns * k / len(tags)
     kernels = []
     for name, ns in total.most_common(cfg.get("top", 25)):
         body = comps.get(calls.get(name, ""), "")
         ops = collections.Counter(re.sub(r".*/", "", o) for o in re.findall(r'op_name="([^"]+)"', body))
         shape = (re.findall(r"ROOT %\S+ = (\S+)", body) or ["?"])[0]
         kernels.append(dict(kernel=name, us_per_step=ns / 1e3 / T, shape=shape, ops=dict(ops.most_common(6))))
-    return dict(kernel_us_per_step=sum(total.values()) / 1e3 / T, kernels=kernels)
+    return dict(kernel_us_per_step=sum(total.values()) / 1e3 / T, kernels=kernels, n_kernels=len(total),
+                stage_us_per_step={k: v / 1e3 / T for k, v in by_stage.most_common()})
+
+
+# Stages of a step, as named scopes in the profiled program (_scope_stages).
+STAGES = ("drive_fk", "ik_probe", "indicators", "relay_decision", "metric_update", "path_eval")
+
+
+def _scope_stages(jax):
+    """Wrap each stage of the step in a ``jax.named_scope`` so that the optimized HLO's
+    op names say which stage an op came from (profile only; numerics unchanged)."""
+    import functools
+
+    import jaxik._generator as G
+    import jaxik._metrics as M
+    import jaxik._paths as Pa
+    import jaxik._step as S
+
+    def scoped(fn, tag):
+        @functools.wraps(fn)
+        def g(*a, **k):
+            with jax.named_scope(tag):
+                return fn(*a, **k)
+
+        return g
+
+    G.ik = scoped(G.ik, "ik_probe")
+    G.indicators = scoped(G.indicators, "indicators")
+    G.combine = scoped(G.combine, "indicators")
+    if hasattr(G, "decide"):  # absent in checkouts before the generator's split
+        G.decide = scoped(G.decide, "relay_decision")
+    M.fk = scoped(M.fk, "drive_fk")
+    M.update = scoped(M.update, "metric_update")
+    S.metrics.update = M.update
+    Pa.evaluate = scoped(Pa.evaluate, "path_eval")
+    import jaxik._batch as Bt
+
+    Bt.evaluate = Pa.evaluate
 
 
 WORKERS = {"engine": _run_step_kernel, "local": _run_step_kernel, "run_batch": _run_run_batch,
@@ -728,7 +779,10 @@ def main(argv=None):
             for fn, v in res["gelem_per_s"].items():
                 print(f"    {fn:<7} fast {v['fast_f32']:6.3f}  jnp {v['jnp_f32']:6.3f}  numpy {v['numpy_f32']:6.3f}  G elem/s")
         if res.get("kind") == "profile" and "kernels" in res:
-            print(f"    sum of kernels {res['kernel_us_per_step']:.0f} us/step; top:")
+            print(f"    sum of kernels {res['kernel_us_per_step']:.0f} us/step over {res['n_kernels']} kernels; by stage:")
+            for st, us in res["stage_us_per_step"].items():
+                print(f"    {us:8.1f} us  {st}")
+            print("    top kernels:")
             for k in res["kernels"]:
                 print(f"    {k['us_per_step']:8.1f} us  {k['kernel']:<34} {k['shape']:<22} {k['ops']}")
     summary = summarize(results, args)
