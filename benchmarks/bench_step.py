@@ -153,6 +153,52 @@ def _pair_metrics_skip_probes(paths, settings, steps, dt, unroll):
     return jax.vmap(lambda c, se: _step.finish(c, se, t_end, dt))(carry, s_end)
 
 
+def _pair_metrics_batch_minor(paths, settings, steps, dt, unroll):
+    """Prototype of ``jaxik._batch._pair_metrics`` with the batch axis *last* in the
+    carry and the settings (``vmap(..., in_axes=-1, out_axes=-1)``): a per-joint leaf is
+    ``(6, B)``, not ``(B, 6)``, so no array of the loop has a size-6/7 minor axis. The
+    per-sample code is unchanged."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxik import _step
+    from jaxik._params import cast_floats
+    from jaxik._paths import arc_length_at, evaluate
+
+    dtype = paths.orientation.a0.dtype
+    settings = cast_floats(settings, dtype)
+    dt = jnp.asarray(dt, dtype)
+    batch = paths.orientation.angle.shape[0]
+    last = lambda t: jax.tree.map(lambda x: jnp.moveaxis(x, 0, -1), t)  # noqa: E731
+    st_t, paths_t = last(settings), last(paths)
+    carry0 = jax.vmap(lambda _: _step.init(dtype), out_axes=-1)(jnp.arange(batch))
+
+    def one(carry, path, st, k, t):
+        s = arc_length_at(path, t, st.tool_speed)
+        carry, _, _ = _step.step(carry, evaluate(path, s), s, t, k, st, dt)
+        return carry
+
+    def body(carry, k):
+        t = k.astype(dtype) * dt
+        return jax.vmap(one, in_axes=(-1, -1, -1, None, None), out_axes=-1)(carry, paths_t, st_t, k, t), None
+
+    carry, _ = jax.lax.scan(body, carry0, jnp.arange(steps, dtype=jnp.int32), unroll=unroll)
+    t_end = jnp.asarray(steps - 1, dtype) * dt
+    s_end = jax.vmap(lambda p, v: arc_length_at(p, t_end, v))(paths, settings.tool_speed)
+    return jax.vmap(lambda c, se: _step.finish(c, se, t_end, dt), in_axes=(-1, 0))(carry, s_end)
+
+
+def _patch_batch_minor():
+    """Experiment: the batch kernel with ``_pair_metrics_batch_minor``."""
+    import jax
+
+    import jaxik._batch as Bt
+
+    Bt._pair_metrics = _pair_metrics_batch_minor
+    Bt._pair_metrics_jit = jax.jit(_pair_metrics_batch_minor, static_argnums=(2, 3, 4))
+    Bt._chunk_runner.cache_clear()
+
+
 def _patch_skip_probes():
     """Experiment: the batch kernel with ``_pair_metrics_skip_probes`` (run_batch and
     batch_metrics both go through ``_batch._pair_metrics``)."""
@@ -165,7 +211,7 @@ def _patch_skip_probes():
     Bt._chunk_runner.cache_clear()
 
 
-PATCHES = {"skip_probes": _patch_skip_probes, "ori_asin": _patch_ori_asin, "fast_trig": _patch_fast_trig,
+PATCHES = {"skip_probes": _patch_skip_probes, "batch_minor": _patch_batch_minor, "ori_asin": _patch_ori_asin, "fast_trig": _patch_fast_trig,
            "exact_math": _patch_exact_math}
 
 
