@@ -257,3 +257,42 @@ def test_rule_on_random_poses_and_settings():
     for cond in (want_dir == 1, want_dir == -1, active & ~over, want_stop == 1, want_stop == 2,
                  stopped, ~enabled & ok & over):
         assert (cond & clear).sum() >= 20, cond.sum()
+
+
+def test_side_probes_can_be_skipped_where_not_needed():
+    """The split stages compose to ``update``, and where ``needs_side_probes`` is False the
+    decision does not depend on J± (what lets the batch kernel skip their two IK solutions)."""
+    rng = np.random.default_rng(1)
+    n = 2000
+    r, a, b, q7, gen, stopped = _random_cases(rng, n)
+    junk = rng.uniform(-1, 2, (2, n))  # arbitrary J± values
+    with jax.enable_x64(True):
+        state = G.GeneratorState(q7=jnp.asarray(q7), stopped=jnp.asarray(stopped))
+        pose = G.Pose(r, a, b)
+
+        @jax.jit
+        def stages(state, pose, gen, jp, jm):
+            here = jax.vmap(G.probe_here, in_axes=(0, 0, None, 0))(state, pose, ARM, gen)
+            need = jax.vmap(G.needs_side_probes)(state, here, gen)
+            Jp, Jm = jax.vmap(G.side_probes, in_axes=(0, 0, None, 0))(state, pose, ARM, gen)
+            decide = jax.vmap(G.decide, in_axes=(0, 0, 0, 0, 0, None))
+            return need, decide(state, here, Jp, Jm, gen, DT), decide(state, here, jp, jm, gen, DT)
+
+        need, full, skipped = jax.tree.map(np.asarray, stages(state, pose, gen, *junk))
+        ref = jax.tree.map(np.asarray, jax.jit(jax.vmap(G.update, in_axes=(0, 0, None, 0, None)))(
+            state, pose, ARM, gen, DT))
+    for got, want in zip(jax.tree.leaves(full), jax.tree.leaves(ref)):
+        if got.dtype.kind == "f":  # another compiled program: rounding may differ by an ulp
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+        else:
+            np.testing.assert_array_equal(got, want)
+    # Both outcomes occur, and where J± are not needed any values give the same step.
+    assert 100 < need.sum() < n - 100, need.sum()
+    (new_f, out_f), (new_s, out_s) = full, skipped
+    keep = ~need
+    np.testing.assert_array_equal(new_s.q7[keep], new_f.q7[keep])
+    np.testing.assert_array_equal(new_s.stopped[keep], new_f.stopped[keep])
+    for f in ("direction", "stop_reason", "emitted", "stopped"):
+        np.testing.assert_array_equal(getattr(out_s, f)[keep], getattr(out_f, f)[keep], err_msg=f)
+    # ...and where they are needed, arbitrary values do change some decisions.
+    assert (out_s.direction[need] != out_f.direction[need]).any()
