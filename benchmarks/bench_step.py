@@ -7,7 +7,9 @@ memory (``ru_maxrss``) are its own, and the host device count can differ per run
 
     python benchmarks/bench_step.py                  # main table (B=4096, T=3000)
     python benchmarks/bench_step.py --layouts        # + layout / unroll / sharding / math variants
-    python benchmarks/bench_step.py --profile        # + which fused kernels dominate a step
+    python benchmarks/bench_step.py --profile        # + kernel time by stage, top fused kernels
+    python benchmarks/bench_step.py --baseline ../main   # every row also with another checkout's jaxik
+    python benchmarks/bench_step.py --device gpu     # on the GPUs, 10^4..10^6 rows per device
     python benchmarks/bench_step.py --quick          # smoke run, small sizes
     python benchmarks/bench_step.py --batch 1024 --steps 500 --numpy-steps 50
 
