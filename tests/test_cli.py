@@ -10,6 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+pytestmark = pytest.mark.subprocess
+
 ROOT = Path(__file__).resolve().parents[1]
 
 SWEEP = """
@@ -42,8 +44,10 @@ def _run(args, cache, cwd=ROOT):
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("xla-cache")
+def cache():
+    # The session's compile cache (tests/conftest.py): the CLI compiles the kernels the
+    # in-process tests compiled already.
+    return os.environ["JAXIK_CACHE"]
 
 
 @pytest.fixture(scope="module")

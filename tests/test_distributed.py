@@ -23,6 +23,8 @@ import pytest
 
 from jaxik import _distributed as dist
 
+pytestmark = pytest.mark.subprocess
+
 ROOT = Path(__file__).resolve().parent.parent
 CLI = ROOT / "run_sweep.py"
 
@@ -68,7 +70,7 @@ def box(tmp_path_factory):
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_PLATFORMS")}
     # Heartbeat 8 s: after process 1 is killed, process 0 must still finish its share,
     # which compiles one kernel per method (fixed, relay) on a loaded 2-core machine.
-    env.update(JAXIK_CACHE=str(tmp_path_factory.getbasetemp() / "xla-cache"), JAX_NUM_CPU_DEVICES="1",
+    env.update(JAXIK_CACHE=os.environ["JAXIK_CACHE"], JAX_NUM_CPU_DEVICES="1",
                PYTHONUNBUFFERED="1", JAXIK_HEARTBEAT_S="8")
     box = {"root": root, "sweep": sweep, "other": other, "env": env}
     single = root / "single"
