@@ -117,14 +117,15 @@ def _settings_frame(settings) -> pd.DataFrame:
 
 
 # ---------------------------------------------------------------- kernel
-def _pair_run(paths: Path, settings: Settings, steps: int, dt, unroll: int) -> tuple[Metrics, dict]:
+def _pair_run(paths: Path, settings: Settings, steps: int, dt, unroll: int, static: tuple = ()) -> tuple[Metrics, dict]:
     """Metrics (and the method's extra metrics) of row i = path i under setting i
-    (batched pytrees, leading axis B); one method for every row."""
+    (batched pytrees, leading axis B); one method for every row. ``static``: a solver's
+    ``prepare`` keywords, as sorted items."""
     method = _methods.get(settings.method)
     dtype = paths.orientation.a0.dtype
     settings = cast_floats(settings, dtype)
     if not method.is_step:
-        return method.solve(paths, settings, steps, dt)
+        return method.solve(paths, settings, steps, dt, **dict(static))
     dt = jnp.asarray(dt, dtype)
     batch = paths.orientation.angle.shape[0]
     carry0 = jax.vmap(lambda _: _step.init(dtype, method=method.name))(jnp.arange(batch))
@@ -159,7 +160,7 @@ _pair_metrics_jit = jax.jit(_pair_metrics, static_argnums=(2, 3, 4))
 
 @functools.lru_cache(maxsize=64)
 def _chunk_runner(family, method: _methods.Method, steps: int, dt: float, dtype_name: str, unroll: int,
-                  devices: tuple):
+                  devices: tuple, static: tuple = ()):
     """A jitted function of (trajectory ids, setting indices, settings table, seed) for one
     method (keyed by the registry entry itself, so a re-registered name compiles anew)."""
     dtype = jnp.dtype(dtype_name)
@@ -169,7 +170,7 @@ def _chunk_runner(family, method: _methods.Method, steps: int, dt: float, dtype_
         keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(ids.astype(jnp.uint32))
         paths = jax.vmap(lambda k: family.sample(k, dtype))(keys)
         settings = jax.tree.map(lambda x: x[sidx], table)
-        return _pair_run(paths, settings, steps, dt, unroll)
+        return _pair_run(paths, settings, steps, dt, unroll, static)
 
     sharded = jax.shard_map(
         local, mesh=mesh, in_specs=(P("rows"), P("rows"), P(), P()), out_specs=P("rows"), check_vma=False
@@ -251,15 +252,19 @@ def run_chunk(
     rows = plan.rows(chunk)
     setting = rows // plan.n_paths
     extra_names = list(dict.fromkeys(n for g in groups for n in _methods.get(g.method).metrics))
-    out: dict[str, np.ndarray] = {}
+    pieces: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
     for g in groups:
         local = np.full(_total_settings(groups), -1)
         local[g.index] = np.arange(len(g.index))
         mine = np.flatnonzero(local[setting] >= 0)
         if mine.size == 0:
             continue
-        runner, rows_sharding, n_dev = _chunk_runner(family, _methods.get(g.method), steps, float(dt), dtype_name,
-                                                     unroll, devices)
+        method = _methods.get(g.method)
+        static = ()
+        if method.prepare is not None:
+            static = tuple(sorted(method.prepare(g.table, float(dt)).items()))
+        runner, rows_sharding, n_dev = _chunk_runner(family, method, steps, float(dt), dtype_name,
+                                                     unroll, devices, static)
         # Pad every chunk to the same multiple of the devices: one compiled shape per
         # method, and rows that compute identically whatever chunk or device they fall on.
         size = math.ceil(plan.chunk_size / n_dev) * n_dev
@@ -272,14 +277,38 @@ def run_chunk(
             m, extra = runner(ids, sidx, table, jnp.asarray(seed, jnp.uint32))
             m = jax.tree.map(lambda x: np.asarray(x)[: r.size], m)
             extra = {k: np.asarray(v)[: r.size] for k, v in extra.items()}
+        if method.columns is not None:
+            extra = method.columns(extra)
         cols = metrics_columns(m)
-        for name in extra_names:
-            cols[name] = extra.get(name, np.full(r.size, np.nan, jnp.dtype(dtype_name)))
+        cols.update({k: v for k, v in extra.items() if k in extra_names})
         for k, v in cols.items():
-            if k not in out:
-                out[k] = np.full(rows.size, np.nan, v.dtype) if v.dtype.kind == "f" else np.empty(rows.size, v.dtype)
-            out[k][mine] = v
+            pieces.setdefault(k, []).append((mine, v))
+    out = {k: _combine(rows.size, p, dtype_name) for k, p in pieces.items()}
     return {"row": rows, "trajectory": rows % plan.n_paths, "setting": setting, **out}
+
+
+def _combine(n: int, pieces: list[tuple[np.ndarray, np.ndarray]], dtype_name: str) -> np.ndarray:
+    """One column of a chunk from its methods' pieces ``(row positions, values)``.
+
+    Rows no piece covers (another method's extra column) hold NaN, or None in a text
+    column; a bool or int column with such rows becomes float (1.0 / 0.0 / NaN), never a
+    bool array whose NaN would read True."""
+    covered = sum(len(i) for i, _ in pieces)
+    kinds = {v.dtype.kind for _, v in pieces}
+    if "O" in kinds or "U" in kinds:
+        out = np.full(n, None, object)
+    elif covered < n or len({v.dtype for _, v in pieces}) > 1:
+        if kinds <= {"b", "i", "u"} and covered == n:
+            dt = np.result_type(*[v.dtype for _, v in pieces])
+            out = np.empty(n, dt)
+        else:
+            out = np.full(n, np.nan, np.result_type(jnp.dtype(dtype_name), *[v.dtype for _, v in pieces
+                                                                              if v.dtype.kind == "f"]))
+    else:
+        out = np.empty(n, pieces[0][1].dtype)
+    for i, v in pieces:
+        out[i] = v
+    return out
 
 
 def iter_batch(

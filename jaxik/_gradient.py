@@ -28,7 +28,7 @@ step (for recordings), and :class:`GradientState` holds both as well.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
@@ -37,8 +37,8 @@ from jaxtyping import Array, Bool, Float
 
 from ._generator import STOP_NONE, STOP_UNREACHABLE, GeneratorOutput, Pose, probe
 from ._params import ArmParams, GeneratorParams, Settings, cast_floats
+from ._schema import Range, check, closed, param
 from ._trajectory import Trajectory
-from ._validate import check_range
 
 
 @jax.tree_util.register_dataclass
@@ -46,17 +46,15 @@ from ._validate import check_range
 class GradientParams:
     """The gradient resolver's own parameters."""
 
-    k: Float[Array, "*batch"] | float = field(default=3.0, metadata={
-        "range": (0.0, None), "unit": "m²/s", "doc": "gain k of q̇7 = −k·a(J)·∂Φ/∂q7 (clipped to ±q̇7*)"})
-    tau: Float[Array, "*batch"] | float = field(default=0.05, metadata={
-        "range": (0.0, 1.0), "unit": "", "doc": "temperature τ of the soft max Φ of the enabled indicators"})
-    width: Float[Array, "*batch"] | float = field(default=0.05, metadata={
-        "range": (0.0, 1.0), "unit": "", "doc": "width of the smoothstep activation above J_th (0: hard switch)"})
+    k: Float[Array, "*batch"] | float = param(3.0, range=closed(0.0), unit="m²/s",
+                                              doc="gain k of q̇7 = −k·a(J)·∂Φ/∂q7 (clipped to ±q̇7*)")
+    tau: Float[Array, "*batch"] | float = param(0.05, range=Range(0.0, 1.0, lo_open=True),
+                                                doc="temperature τ of the soft max Φ of the enabled indicators")
+    width: Float[Array, "*batch"] | float = param(0.05, range=closed(0.0, 1.0),
+                                                  doc="width of the smoothstep activation above J_th (0: hard switch)")
 
     def __post_init__(self):
-        check_range("GradientParams.k", self.k, lo=0.0)
-        check_range("GradientParams.tau", self.tau, lo=0.0, hi=1.0, lo_open=True)
-        check_range("GradientParams.width", self.width, lo=0.0, hi=1.0)
+        check(self)
 
 
 class GradientState(NamedTuple):
@@ -119,15 +117,39 @@ def update(state: GradientState, pose: Pose, settings: Settings, dt, params: Gra
     return new, out
 
 
+def _method_update(state: GradientState, pose: Pose, settings: Settings, dt):
+    """The registry's step: the parameters are ``settings.params`` (a :class:`GradientParams`)."""
+    return update(state, pose, settings, dt, settings.params)
+
+
 def simulate_gradient(traj: Trajectory, settings: Settings | None = None, params: GradientParams | None = None):
-    """Run the gradient resolver along one trajectory: ``(Metrics, GeneratorOutput history)``."""
-    from ._oracle import run_method
+    """Run the gradient resolver along one trajectory: ``(Metrics, Run)``.
+
+    Kept for phase-1 callers: ``jaxik.simulate(traj, Settings(method="gradient", params=...))``
+    is the same run (the registry's shared step and metrics); the :class:`jaxik.Run`'s
+    ``J_plus`` is Φ and ``J_minus`` is ∂Φ/∂q7 at each step.
+    """
+    import dataclasses
+
+    from ._simulate import simulate
 
     settings = Settings() if settings is None else settings
     params = GradientParams() if params is None else params
-    dtype = jnp.asarray(traj.r).dtype
-    return run_method(traj, settings, init(dtype), update, params)
+    run = simulate(traj, dataclasses.replace(settings, method="gradient", params=params))
+    return run.metrics, run
 
 
-__all__ = ["GradientParams", "GradientState", "init", "potential", "potential_and_slope", "update",
+def _method():
+    from ._methods import Method
+
+    return Method(
+        "gradient",
+        "A Liégeois-type gradient resolver: q̇7 = clip(−k·a(J)·∂Φ/∂q7, ±q̇7*), Φ a soft max of the "
+        "enabled indicators (jaxik._gradient); the run's Φ and ∂Φ/∂q7 are GeneratorOutput.J_plus / J_minus.",
+        params=GradientParams, init=init, update=_method_update)
+
+
+GRADIENT = _method()
+
+__all__ = ["GRADIENT", "GradientParams", "GradientState", "init", "potential", "potential_and_slope", "update",
            "simulate_gradient"]

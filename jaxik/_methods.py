@@ -16,12 +16,20 @@ A :class:`Method` is one registry entry. The contract:
     ``jaxik.simulate`` scans it). ``state`` is any pytree whose ``q7`` and
     ``stopped`` fields are what the step means by them; e.g. ``gradient``: params
     ``k``, ``tau``, ``activation``, state ``(q7, q7_dot, stopped)``;
-  - a **whole-path solver**: ``solve(paths: Path, settings: Settings, steps, dt)
+  - a **whole-path solver**: ``solve(paths: Path, settings: Settings, steps, dt, **static)
     -> (Metrics, extras)`` over a batch of paths (leading axis B) and their settings;
-    e.g. ``oracle``: a DP over a q7 grid along each path.
+    e.g. ``oracle``: a DP over a q7 grid along each path. ``prepare(table, dt) -> dict``
+    (optional) gives ``static``: hashable keyword arguments computed from the concrete
+    settings table of the group before tracing (the oracle's grid size). A solver may
+    also give a **replay step** ``update`` (without ``init``) that follows the plan the
+    solver recovers for one trajectory, and ``replay_init(traj, settings) -> state``
+    that solves that trajectory and returns the step's initial state holding its plan:
+    :func:`jaxik.simulate` then scores the plan through the shared step and metrics.
 - ``metrics``: the names of the extra metric columns the method adds; a step gives
   them with ``finish(state) -> {name: value}`` (per sample), a solver returns them as
-  ``extras`` (batched). Rows of other methods hold NaN there.
+  ``extras`` (batched). Rows of other methods hold NaN (None for text columns) there.
+  ``columns(extras) -> extras`` (optional, host side, NumPy) turns them into the table's
+  values (e.g. the oracle's blocking codes into names).
 
 The method is static per group: ``Settings.method`` is pytree metadata, so the batch
 engine compiles one kernel per method and runs each chunk's rows of a method through
@@ -55,12 +63,18 @@ class Method:
     solve: Callable[..., tuple[Any, dict]] | None = None
     metrics: tuple[str, ...] = ()
     finish: Callable[[Any], dict] | None = None
+    prepare: Callable[[Any, float], dict] | None = None
+    replay_init: Callable[[Any, Any], Any] | None = None
+    columns: Callable[[dict], dict] | None = None
 
     def __post_init__(self):
         step = self.init is not None and self.update is not None
         if step == (self.solve is not None):
             raise ValueError(f"method {self.name!r}: give either init and update (a per-sample step) "
-                             "or solve (a whole-path solver), not both or neither")
+                             "or solve (a whole-path solver, optionally with a replay update), "
+                             "not both or neither")
+        if self.solve is not None and (self.update is None) != (self.replay_init is None):
+            raise ValueError(f"method {self.name!r}: a solver's replay step needs both update and replay_init")
 
     @property
     def is_step(self) -> bool:
@@ -138,6 +152,14 @@ FIXED = Method("fixed", "The fixed base: q7 stays at q7_0 (the seed's section 2 
 RELAY = Method("relay", "The seed's relay generator of fig. 7 (jaxik._generator.update); reads Settings.gen.",
                init=_init, update=_relay_update)
 
-_BUILTIN = (FIXED, RELAY)
+def _builtin() -> tuple[Method, ...]:
+    # The yardsticks of issue 9 live in their own modules (they import this one's peers).
+    from ._gradient import GRADIENT
+    from ._oracle import ORACLE
+
+    return FIXED, RELAY, GRADIENT, ORACLE
+
+
+_BUILTIN = _builtin()
 for _m in _BUILTIN:
     register(_m)

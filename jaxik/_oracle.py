@@ -42,7 +42,8 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field
+import dataclasses
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
@@ -54,6 +55,7 @@ from . import _metrics as metrics
 from ._generator import STOP_DEAD_END, STOP_NONE, STOP_UNREACHABLE, GeneratorOutput, Pose, probe
 from ._params import Settings, cast_floats
 from ._paths import Path, arc_length_at, evaluate
+from ._schema import closed, param
 from ._trajectory import Trajectory
 
 # Blocking codes: 0 none (feasible), 1 reach, 2..7 the limit of q1..q6, 8 jump, 9 q7 limit.
@@ -68,13 +70,19 @@ DEFAULT_BLOCK = 128
 class OracleParams:
     """The oracle's own parameters (static: they set the grid's shape)."""
 
-    refine: int = field(default=1, metadata={
-        "range": (1, 16), "unit": "", "static": True,
-        "doc": "grid refinement m: cells of h/m, moves of up to m cells per step"})
+    # The sweep key is ``oracle_refine`` (a method's keys may not shadow other keys, and
+    # "refine" alone would not say whose grid it refines).
+    oracle_refine: int = param(1, kind="int", range=closed(1, 16), static=True,
+                               doc="grid refinement m: cells of h/m, moves of up to m cells per step")
 
     def __post_init__(self):
-        if not isinstance(self.refine, (int, np.integer)) or not 1 <= int(self.refine) <= 16:
-            raise ValueError(f"OracleParams.refine must be an integer in [1, 16], got {self.refine!r}")
+        if not isinstance(self.oracle_refine, (int, np.integer)) or isinstance(self.oracle_refine, bool) \
+                or not 1 <= int(self.oracle_refine) <= 16:
+            raise ValueError(f"OracleParams.oracle_refine must be an integer in [1, 16], got {self.oracle_refine!r}")
+
+    @property
+    def refine(self) -> int:
+        return int(self.oracle_refine)
 
 
 class OracleSummary(NamedTuple):
@@ -297,13 +305,14 @@ def _oracle_traj(traj: Trajectory, settings: Settings, *, half, refine, block):
     return summary, plan
 
 
-def oracle(traj: Trajectory, settings: Settings | None = None, *, refine: int = 1,
+def oracle(traj: Trajectory, settings: Settings | None = None, *, refine: int | None = None,
            block: int = DEFAULT_BLOCK) -> OracleResult:
     """The feasibility oracle on one trajectory (``dt`` from ``traj``).
 
     Uses ``settings.arm`` (lengths, joint and q7 limits), ``settings.gen.q7_dot`` and
     ``.indicators`` and ``settings.metric.jump_speed``; ``refine`` is
-    :attr:`OracleParams.refine`. Returns feasibility, progress, ``J_star`` and a plan
+    :attr:`OracleParams.oracle_refine` (default: ``settings.params``' where the setting's
+    method is ``oracle``, else 1). Returns feasibility, progress, ``J_star`` and a plan
     ``q7`` (T,) achieving ``J_star`` (the best prefix if infeasible, NaN after it).
     """
     from ._simulate import _check_type, _check_unbatched
@@ -312,7 +321,9 @@ def oracle(traj: Trajectory, settings: Settings | None = None, *, refine: int = 
     _check_type("traj", traj, Trajectory)
     _check_type("settings", settings, Settings)
     _check_unbatched("settings", settings, Settings())
-    OracleParams(refine=refine)
+    if refine is None:
+        refine = settings.params.refine if isinstance(settings.params, OracleParams) else 1
+    OracleParams(oracle_refine=refine)
     if not isinstance(block, (int, np.integer)) or block < 1:
         raise ValueError(f"block must be a positive integer, got {block!r}")
     if jnp.ndim(traj.t) != 1:
@@ -402,38 +413,99 @@ def plan_update(state: PlanState, pose: Pose, settings: Settings, dt, params=Non
     return PlanState(k=state.k + 1, plan=state.plan, stopped=stopped), out
 
 
-def run_method(traj: Trajectory, settings: Settings, state0, update, params=None):
-    """Fold a per-sample method step ``update(state, pose, settings, dt, params)`` and the shared
-    metrics over one trajectory: ``(Metrics, GeneratorOutput history)``.
+def replay(traj: Trajectory, settings: Settings, plan):
+    """Score a q7 plan (e.g. :attr:`OracleResult.q7`) through the shared step and metrics
+    (:func:`jaxik.simulate` with the oracle's replay step, :func:`plan_update`):
+    ``(Metrics, Run)``."""
+    from ._simulate import simulate
 
-    The same loop as :func:`jaxik.simulate` (the metrics update of :mod:`jaxik._metrics`),
-    for methods other than the relay until the method registry generalises ``_step``.
-    """
-    return _run_method(traj, settings, state0, update, params)
-
-
-@functools.partial(jax.jit, static_argnums=(3,))
-def _run_method(traj, settings, state0, update, params):
-    dtype = traj.r.dtype
-    dt = traj.t[1] - traj.t[0]
-    s_all = traj.arc_length.astype(dtype)
-    T = traj.t.shape[0]
-    settings = cast_floats(settings, dtype)
-
-    def body(c, xs):
-        st, ms = c
-        r, a, b, s, t, k = xs
-        st, out = update(st, Pose(r, a, b), settings, dt, params)
-        ms, _ = metrics.update(ms, out, r, a, s, k, t, settings.gen.J_th, settings.arm, settings.drive,
-                               settings.metric, dt)
-        return (st, ms), out
-
-    xs = (traj.r, traj.a, traj.b, s_all, traj.t, jnp.arange(T, dtype=jnp.int32))
-    (_, ms), outs = jax.lax.scan(body, (state0, metrics.init(dtype)), xs)
-    return metrics.finalize(ms, s_all[-1], traj.t[-1], dt, settings.drive, settings.metric), outs
-
-
-def replay(traj: Trajectory, settings: Settings, plan) -> tuple[metrics.Metrics, GeneratorOutput]:
-    """Score a q7 plan (e.g. :attr:`OracleResult.q7`) with the shared metrics."""
+    st = dataclasses.replace(settings, method="oracle", params=None)
     dtype = jnp.asarray(traj.r).dtype
-    return run_method(traj, settings, plan_init(plan, dtype), plan_update)
+    run = simulate(traj, st, state0=plan_init(plan, dtype if jnp.issubdtype(dtype, jnp.floating) else jnp.float32))
+    return run.metrics, run
+
+
+# ---------------------------------------------------------------- the registry entry
+# Columns the oracle adds to the runs table (NaN / None on rows of other methods).
+ORACLE_COLUMNS = ("feasible", "oracle_progress", "J_star", "blocking", "blocking_step")
+
+
+def _prepare(table: Settings, dt: float) -> dict:
+    """Static arguments of :func:`_solve_rows` from a group's concrete settings table."""
+    refine = table.params.refine
+    return {"half": half_width(np.asarray(table.gen.q7_dot), np.asarray(table.arm.q7_max), dt, refine)}
+
+
+def _solve_rows(paths: Path, settings: Settings, steps: int, dt, *, half: int):
+    """The batch engine's oracle rows: :func:`oracle_batch`, then the common metric columns.
+
+    The common columns of an oracle row are defined by the theorem of the grid, not by a
+    replay (a replay needs the plan, i.e. back-pointers, which a batch never stores):
+    ``completed = clean = feasible`` (a feasible path has a plan that is clean at every
+    step, and the oracle's run is that plan); ``stop_reason`` is "none" where feasible,
+    else "unreachable" if the blocking constraint is reach, else "dead end" (no clean
+    continuation exists) at ``stop_step = blocking_step``; ``progress`` is
+    ``oracle_progress``; ``n_emitted`` the clean prefix's steps; no jump and no limit
+    violation (``jumps``, ``limit_steps``, ``limit_entries`` 0: the plan has none by
+    construction). Everything that depends on which optimal plan is taken is NaN
+    (float columns: max_J_*, base travel, contour error, ...) or -1 (count columns:
+    reversals, base direction changes and switches); ``smooth`` and ``drivable`` are not
+    assessed and hold False (bool columns have no NaN): read the oracle's rows only
+    through ``feasible``, ``clean`` and ``J_star``, or replay the plan (``jaxik.simulate``).
+    """
+    refine = settings.params.refine
+    summ = oracle_batch(paths, settings, steps, dt, half=half, refine=refine)
+    dtype = paths.orientation.a0.dtype
+    B = summ.feasible.shape[0]
+    f = summ.feasible
+    nan = lambda *shape: jnp.full((B, *shape), jnp.nan, dtype)  # noqa: E731
+    neg = lambda *shape: jnp.full((B, *shape), -1, jnp.int32)  # noqa: E731
+    zero = lambda *shape: jnp.zeros((B, *shape), jnp.int32)  # noqa: E731
+    dtv = jnp.asarray(dt, dtype)
+    stop_reason = jnp.where(f, STOP_NONE, jnp.where(summ.blocking == BLOCK_REACH, STOP_UNREACHABLE, STOP_DEAD_END))
+    stop_step = jnp.where(f, -1, summ.blocking_step).astype(jnp.int32)
+    m = metrics.Metrics(
+        completed=f, clean=f, smooth=jnp.zeros(B, bool), drivable=jnp.zeros(B, bool),
+        stop_reason=stop_reason.astype(jnp.int32), stop_step=stop_step,
+        stop_time=jnp.where(f, (steps - 1) * dtv, summ.blocking_step.astype(dtype) * dtv).astype(dtype),
+        progress=summ.progress.astype(dtype), n_emitted=(summ.last_step + 1).astype(jnp.int32),
+        jumps=zero(6), reversals=neg(6), max_qdot=nan(6), limit_steps=zero(7), limit_entries=zero(7),
+        max_limit_ratio=nan(7), time_above=nan(6), max_J=nan(6), base_travel=nan(), base_moving_fraction=nan(),
+        base_direction_changes=neg(), max_abs_q7=nan(), contour_max=nan(), contour_rms=nan(),
+        orientation_max=nan(), path_time=nan(), reversal_rate=nan(6), max_q7dot=nan(), base_switches=neg(),
+        base_switch_rate=nan(),
+    )
+    extras = {"feasible": f, "oracle_progress": summ.progress, "J_star": summ.J_star,
+              "blocking": summ.blocking, "blocking_step": summ.blocking_step}
+    return m, extras
+
+
+def _columns(extras: dict) -> dict:
+    out = dict(extras)
+    if "blocking" in out:
+        out["blocking"] = np.asarray(BLOCKING, dtype=object)[np.asarray(out["blocking"])]
+    return out
+
+
+def _replay_init(traj: Trajectory, settings: Settings) -> PlanState:
+    """Solve one trajectory and start the plan follower on its plan (``jaxik.simulate``)."""
+    res = oracle(traj, settings)
+    return plan_init(res.q7, jnp.asarray(traj.r).dtype)
+
+
+def _replay_update(state: PlanState, pose: Pose, settings: Settings, dt):
+    return plan_update(state, pose, settings, dt)
+
+
+def _method():
+    from ._methods import Method
+
+    return Method(
+        "oracle",
+        "The feasibility oracle: a min-max DP over the q7 grid (jaxik._oracle); can any base motion "
+        "follow the path cleanly, and at what least peak J (J_star)?",
+        params=OracleParams, solve=_solve_rows, prepare=_prepare, update=_replay_update,
+        replay_init=_replay_init, metrics=ORACLE_COLUMNS, columns=_columns)
+
+
+ORACLE = _method()

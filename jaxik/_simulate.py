@@ -54,7 +54,7 @@ class Run(NamedTuple):
 
 
 @jax.jit
-def _simulate(traj: Trajectory, settings: Settings, q7_0) -> Run:
+def _simulate(traj: Trajectory, settings: Settings, q7_0, state0=None) -> Run:
     dtype = traj.r.dtype
     dt = traj.t[1] - traj.t[0]
     s_all = traj.arc_length.astype(dtype)
@@ -68,7 +68,8 @@ def _simulate(traj: Trajectory, settings: Settings, q7_0) -> Run:
         hist = (last_q, out, smp)
         return (carry, last_q), hist
 
-    carry0 = (_step.init(dtype, q7_0, settings.method), jnp.full(6, jnp.nan, dtype))
+    c0 = _step.init(dtype, q7_0, settings.method) if state0 is None else _step.Carry(state0, _step.metrics.init(dtype))
+    carry0 = (c0, jnp.full(6, jnp.nan, dtype))
     xs = (traj.r, traj.a, traj.b, s_all, traj.t, jnp.arange(T, dtype=jnp.int32))
     (carry, _), (q_hist, out, smp) = jax.lax.scan(body, carry0, xs)
     # q7 after a stop holds its last emitted value.
@@ -110,6 +111,7 @@ def simulate(
     q7_0: float = 0.0,
     *,
     arm: ArmParams | None = None,
+    state0=None,
 ) -> Run:
     """Run one setting's method along one trajectory, with full histories.
 
@@ -123,6 +125,10 @@ def simulate(
         settings: one :class:`jaxik.Settings` (or, the older spelling, the ``ArmParams``).
         gen, drive, metric: the older spelling's parameters (seed defaults when omitted).
         q7_0: the vehicle's start position.
+        state0: the method step's initial state instead of ``init(dtype, q7_0)`` (e.g. the
+            oracle's plan follower, :func:`jaxik._oracle.plan_init`). For a whole-path
+            solver with a replay step (``oracle``) it defaults to solving ``traj`` first
+            (``replay_init``, :func:`jaxik.oracle`), so ``simulate`` replays the recovered plan.
 
     Returns:
         A :class:`Run` with full histories and summary ``metrics``.
@@ -156,4 +162,14 @@ def simulate(
     dtype = r.dtype if jnp.issubdtype(r.dtype, jnp.floating) else jnp.float32
     cast = lambda x: None if x is None else jnp.asarray(x, dtype)  # noqa: E731
     traj = Trajectory(t=cast(traj.t), r=cast(traj.r), a=cast(traj.a), b=cast(traj.b), s=cast(traj.s))
-    return _simulate(traj, settings, jnp.asarray(q7_0, dtype))
+    from . import _methods
+
+    method = _methods.get(settings.method)
+    if state0 is None and not method.is_step:
+        if method.replay_init is None:
+            raise ValueError(f"simulate: method {settings.method!r} is a whole-path solver without a replay "
+                             "step; run it through the batch engine (jaxik.run_batch)")
+        if q7_0 != 0.0:
+            raise ValueError(f"simulate: method {settings.method!r} starts at q7 = 0 (its grid), got q7_0 = {q7_0!r}")
+        state0 = method.replay_init(traj, settings)
+    return _simulate(traj, settings, jnp.asarray(q7_0, dtype), state0)

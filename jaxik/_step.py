@@ -24,15 +24,21 @@ class Carry(NamedTuple):
 
 
 def _step_method(name: str) -> _methods.Method:
+    # A whole-path solver with a replay step (the oracle's plan follower) steps too, from
+    # a state the caller builds (``Method.replay_init``): the same step and metrics score it.
     m = _methods.get(name)
-    if not m.is_step:
+    if m.update is None:
         raise ValueError(f"method {name!r} is a whole-path solver: it has no per-sample step "
                          "(run it through the batch engine)")
     return m
 
 
 def init(dtype, q7_0=0.0, method: str = "relay") -> Carry:
-    return Carry(gen=_step_method(method).init(dtype, q7_0), metrics=metrics.init(dtype))
+    m = _step_method(method)
+    if m.init is None:
+        raise ValueError(f"method {method!r} steps only from a given state (its replay_init): "
+                         "simulate(traj, settings) builds it")
+    return Carry(gen=m.init(dtype, q7_0), metrics=metrics.init(dtype))
 
 
 def step(carry: Carry, pose: Pose, s, t, k, settings: Settings, dt):
