@@ -29,7 +29,7 @@ def _check(obj, label: str) -> None:
     """Strict checks of a family's declared fields: ``segments = 2.7`` or ``true`` and
     ``length = ["2", "3"]`` are refused with the key and the value, never coerced."""
     for spec in specs(type(obj)):
-        if spec.kind != "interval" and spec.kind != "int" and spec.kind != "float":
+        if spec.kind not in ("interval", "point", "int", "float"):
             continue
         check_value(f"{label}.{spec.key}", spec, getattr(obj, spec.key))
 
@@ -230,24 +230,20 @@ class Workspace:
     (never unreachable) and is clean on 14 %, the relay on 63 %.
     """
 
-    waypoints: int = 5
-    center: tuple[float, float, float] = (0.2, 1.1, 0.55)
-    spread: tuple[float, float, float] = (0.45, 0.15, 0.25)
-    L1: float = 0.4
-    L4: float = 0.1
-    reach: float = 1.39
+    waypoints: int = param(5, kind="int", range=closed(2), doc="random points the curve passes through")
+    center: tuple[float, float, float] = param((0.2, 1.1, 0.55), kind="point", unit="m",
+                                               doc="centre of the waypoints' box and of the shrinking")
+    spread: tuple[float, float, float] = param((0.45, 0.15, 0.25), kind="point", range=closed(0.0), unit="m",
+                                               doc="half-widths of the waypoints' box")
+    L1: float = param(0.4, range=closed(0.0), unit="m", doc="the arm's L1 the reach bound is built for")
+    L4: float = param(0.1, range=closed(0.0), unit="m", doc="the arm's L4 the reach bound is built for")
+    reach: float = param(1.39, range=above(0.0), unit="m",
+                         doc="largest shoulder-to-wrist distance allowed (L2 + L3 less a margin)")
     orientation: Orientation = field(default_factory=lambda: Orientation(probability=0.5))
     name = "workspace"
 
     def __post_init__(self):
-        if int(self.waypoints) < 2:
-            raise ValueError(f"workspace.waypoints must be >= 2, got {self.waypoints!r}")
-        for f in ("center", "spread"):
-            v = getattr(self, f)
-            if len(tuple(v)) != 3 or not all(np.isfinite(float(x)) for x in v):
-                raise ValueError(f"workspace.{f} must be three finite numbers, got {v!r}")
-        if any(float(x) < 0 for x in self.spread):
-            raise ValueError(f"workspace.spread must be >= 0, got {self.spread!r}")
+        _check(self, "workspace")
         if float(self.room) <= 0:
             raise ValueError(
                 f"workspace.center {self.center!r} leaves no room inside reach {self.reach!r} "

@@ -25,7 +25,8 @@ field's key (all elements) and ``item.format(i)`` for i = 1..n), ``int`` and ``b
 ``indicators`` (a set of the names ``INDICATOR_NAMES``, stored as a boolean mask; the
 empty set is allowed everywhere: J = max over no indicator is −∞, so the relay hovers
 (the one rule for the sweep and :class:`GeneratorParams`), ``interval`` (a (low, high)
-pair of numbers for path families) and ``method`` (a name of :mod:`jaxik.methods`).
+pair of numbers for path families), ``point`` (three numbers, e.g. a box centre; ``range``
+bounds each) and ``method`` (a name of :mod:`jaxik.methods`).
 """
 
 from __future__ import annotations
@@ -107,7 +108,7 @@ class Spec:
         return self.default
 
 
-KINDS = ("float", "int", "bool", "choice", "indicators", "interval", "method")
+KINDS = ("float", "int", "bool", "choice", "indicators", "interval", "point", "method")
 
 
 def param(default, *, range: Range | None = None, unit: str = "", doc: str, kind: str = "float",  # noqa: A002
@@ -181,7 +182,7 @@ def check(obj, owner: str | None = None) -> None:
             arr = concrete(value)
             if arr is not None and arr.dtype != bool:
                 raise ValueError(f"{name} must be booleans, got dtype {arr.dtype}")
-        elif s.kind in ("int", "bool", "interval", "choice"):
+        elif s.kind in ("int", "bool", "interval", "point", "choice"):
             check_value(name, s, value)
 
 
@@ -219,6 +220,15 @@ def check_value(where: str, s: Spec, value):
         if not isinstance(value, (list, tuple)) or any(v not in INDICATOR_NAMES for v in value):
             raise ValueError(f"{where} = {value!r}: indicators must be a list of names from {list(INDICATOR_NAMES)}")
         return tuple(sorted(set(value)))
+    if s.kind == "point":
+        if not isinstance(value, (list, tuple)) or len(value) != 3 or not all(_is_number(v) for v in value):
+            raise ValueError(f"{where} must be three numbers (x, y, z), got {value!r}")
+        xyz = tuple(float(v) for v in value)
+        if not all(math.isfinite(v) for v in xyz):
+            raise ValueError(f"{where} must be three finite numbers, got {value!r}")
+        if s.range is not None and not all(s.range.contains(v) for v in xyz):
+            raise ValueError(f"{where} must lie in {s.range.text()} in each component, got {value!r}")
+        return xyz
     if s.kind == "interval":
         if not isinstance(value, (list, tuple)) or len(value) != 2 or not all(_is_number(v) for v in value):
             raise ValueError(f"{where} must be a (low, high) pair of numbers, got {value!r}")
@@ -283,5 +293,5 @@ def settings_markdown() -> str:
         rows = specs(cls)
         out += ["", f"## Path family `{name}`", ""]
         out += _table(rows) if rows else ["No parameters."]
-    out += ["", "## Orientation (`orientation` table of `seed_like` and `spline`)", ""] + _table(specs(Orientation))
+    out += ["", "## Orientation (`orientation` table of `seed_like`, `spline` and `workspace`; `workspace` defaults to probability 0.5)", ""] + _table(specs(Orientation))
     return "\n".join(out) + "\n"

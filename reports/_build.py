@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-from . import _figures, _paper
+from . import _compare, _figures, _paper
 from ._analysis import (
     DEFAULT_ROBUST_LEVEL,
     RATE_NAMES,
@@ -98,6 +98,8 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
 
     summ = summary_table(runs, summary)
     found = compute_findings(runs, summ, robust_level)
+    versus = _compare.compare(runs) if _compare.has_oracle(runs) else {}  # issue 9: methods vs the oracle
+    found += [Finding("regret", fam, text, values) for fam, text, values in _compare.findings(runs, versus)]
     notes: list[str] = []
 
     heat, n1 = _figures.heatmaps(summ)
@@ -154,6 +156,8 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
     if varied:
         doc.p("Parameters varied: " + "; ".join(f"{f} {m}: {', '.join(v)}" for (f, m), v in varied.items())
               + ". Every other setting column is constant within its method.")
+    if versus:
+        _compare.section(doc, versus)
     doc.h(2, "Clean completion over the J_th × q̇7* grid")
     if heat:
         doc.figures(heat)
@@ -187,5 +191,5 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
     return {
         "html": html_path, "md": md_path, "figures": fig_paths, "summary": summ,
         "findings": [f.as_dict() for f in found], "findings_md": md_findings, "notes": notes,
-        "paper": scenario,
+        "paper": scenario, "compare": versus,
     }

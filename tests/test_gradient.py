@@ -84,7 +84,7 @@ def test_unreachable_stops_and_no_dead_end(paper_run):
     spiked = jaxik.Trajectory(t=traj.t, r=r, a=traj.a, b=traj.b, s=traj.s)
     m, out = G.simulate_gradient(spiked, Settings(), G.GradientParams())  # same shapes: no recompile
     assert int(m.stop_reason) == 2 and int(m.stop_step) == 5 and int(m.n_emitted) == 5
-    assert not np.any(np.asarray(out.stop_reason) == 1)  # never a dead end
+    assert not np.any(np.asarray(out.stop_reason_at) == 1)  # never a dead end
 
 
 @pytest.mark.parametrize("key,value", [("k", -1.0), ("tau", 0.0), ("width", 1.5)])
