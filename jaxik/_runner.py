@@ -250,6 +250,18 @@ def record(out: FsPath, sweep: Sweep, runs: pd.DataFrame, summary: pd.DataFrame,
             label = f"{row.family} #{row.trajectory} ({method}), worst rank {rank + 1}"
             trajs.append((f"{base}/{method}", run, traj, st.arm, float(np.asarray(st.gen.J_th)), label))
         pairs.append((f"{base}/fixed", f"{base}/relay", f"worst {rank + 1}: {row.family} #{row.trajectory}"))
+    # Issue 9: the worst-regret paths (oracle-feasible, relay not clean), oracle plan beside relay.
+    oracles = [s for s in sweep.build_settings() if s.method == "oracle"]
+    if oracles:
+        def sample(family, i, st):
+            fam = next(f for f in sweep.families if f.name == family)
+            return sample_paths(fam, sweep.seed, [i], sweep.steps, sweep.dt,
+                                speed=float(np.asarray(st.tool_speed)), dtype=sweep.dtype)[0]
+
+        extra, extra_pairs = rerun_log.regret_entries(rerun_log.regret_rows(runs, relay_i, sweep.worst), relay,
+                                                      oracles[0], sample, simulate)
+        trajs += extra
+        pairs += extra_pairs
     if paper_runs is not None:
         (traj, fr, rr_), arm, J_th = paper_runs
         trajs.append(("seed/fixed", fr, traj, arm, J_th, "seed's scenario, fixed base (fig. 6)"))

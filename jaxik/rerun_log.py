@@ -551,3 +551,42 @@ def write_recording(
     if not path.exists():
         raise RuntimeError(f"Rerun wrote nothing to {path}: is logging disabled (RERUN=off)?")
     return path
+
+
+# ---------------------------------------------------------------- issue 9: regret paths
+# Kept apart from the views above (p12v reworks them): these only choose rows and build
+# the ``trajectories`` / ``pairs`` entries that write_recording logs with log_run.
+def regret_rows(runs, relay_setting: int, k: int):
+    """The ``k`` worst-regret paths: oracle-feasible, but the relay setting's run not clean.
+
+    Worst first = the paths with the most margin the relay threw away, i.e. the least
+    ``J_star`` (the best base motion kept every indicator lowest), per family. Empty
+    when the runs table has no oracle rows.
+    """
+    import pandas as pd
+
+    if "feasible" not in runs or not (runs["method"] == "oracle").any() or k <= 0:
+        return pd.DataFrame(columns=["family", "trajectory", "J_star"])
+    orc = runs[runs["method"] == "oracle"]
+    orc = orc[orc["setting"] == orc["setting"].min()]
+    orc = orc[orc["feasible"].astype(float) == 1.0][["family", "trajectory", "J_star"]]
+    rel = runs[(runs["setting"] == relay_setting) & ~runs["clean"].astype(bool)][["family", "trajectory"]]
+    both = orc.merge(rel, on=["family", "trajectory"])
+    return both.sort_values(["J_star", "family", "trajectory"]).head(k).reset_index(drop=True)
+
+
+def regret_entries(rows, relay, oracle_settings, sample, simulate):
+    """``(trajectories, pairs)`` for :func:`write_recording`: each regret path with the
+    oracle's plan (``simulate`` of an ``oracle`` setting replays it through the shared
+    step) beside the relay's motion. ``sample(family, trajectory, settings) -> Trajectory``."""
+    trajs, pairs = [], []
+    for rank, row in enumerate(rows.itertuples()):
+        base = f"regret/{rank + 1}-{row.family}-{row.trajectory}"
+        for name, st in (("oracle", oracle_settings), ("relay", relay)):
+            traj = sample(row.family, int(row.trajectory), st)
+            run = simulate(traj, st)
+            label = f"{row.family} #{row.trajectory} ({name}), regret rank {rank + 1}, J* = {row.J_star:.3f}"
+            trajs.append((f"{base}/{name}", run, traj, st.arm, float(np.asarray(st.gen.J_th)), label))
+        pairs.append((f"{base}/oracle", f"{base}/relay",
+                      f"regret {rank + 1}: {row.family} #{row.trajectory}, feasible (J* = {row.J_star:.3f}), relay not clean"))
+    return trajs, pairs

@@ -101,3 +101,13 @@ def test_clean_but_infeasible_is_reported():
     runs.loc[(runs["method"] == "fixed") & (runs["trajectory"] == 9), "clean"] = True  # breaks the theorem
     ((_, text, _),) = _compare.findings(runs)
     assert "Clean but oracle-infeasible: fixed base (setting 0) 1" in text
+
+
+def test_regret_rows_for_the_recording():
+    from jaxik import rerun_log
+
+    runs, _ = _table()
+    runs.loc[(runs["method"] == "oracle") & (runs["trajectory"] == 5), "J_star"] = 0.6  # most margin: first
+    rows = rerun_log.regret_rows(runs, relay_setting=1, k=2)
+    assert rows["trajectory"].tolist() == [5, 3] and rows["J_star"].tolist() == [0.6, 0.8]
+    assert rerun_log.regret_rows(runs[runs["method"] != "oracle"], 1, 2).empty
