@@ -283,7 +283,10 @@ def run_chunk(
         cols.update({k: v for k, v in extra.items() if k in extra_names})
         for k, v in cols.items():
             pieces.setdefault(k, []).append((mine, v))
-    out = {k: _combine(rows.size, p, dtype_name) for k, p in pieces.items()}
+    text = {n for g in groups for n in _methods.get(g.method).text}
+    out = {k: _combine(rows.size, p, dtype_name) for k, p in pieces.items() if k not in extra_names}
+    for k in extra_names:  # one type in every chunk, whichever methods it holds
+        out[k] = _extra_column(rows.size, pieces.get(k, []), dtype_name, k in text)
     return {"row": rows, "trajectory": rows % plan.n_paths, "setting": setting, **out}
 
 
@@ -308,6 +311,20 @@ def _combine(n: int, pieces: list[tuple[np.ndarray, np.ndarray]], dtype_name: st
         out = np.empty(n, pieces[0][1].dtype)
     for i, v in pieces:
         out[i] = v
+    return out
+
+
+def _extra_column(n: int, pieces: list, dtype_name: str, text: bool):
+    """A method's extra column over a chunk: text (pandas strings, null elsewhere) or a
+    float of the run's dtype (NaN elsewhere; a bool is 1.0 / 0.0)."""
+    if text:
+        out = np.full(n, None, object)
+        for i, v in pieces:
+            out[i] = v
+        return pd.array(out, dtype="string")
+    out = np.full(n, np.nan, jnp.dtype(dtype_name))
+    for i, v in pieces:
+        out[i] = np.asarray(v, jnp.dtype(dtype_name))
     return out
 
 

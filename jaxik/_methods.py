@@ -29,7 +29,10 @@ A :class:`Method` is one registry entry. The contract:
   them with ``finish(state) -> {name: value}`` (per sample), a solver returns them as
   ``extras`` (batched). Rows of other methods hold NaN (None for text columns) there.
   ``columns(extras) -> extras`` (optional, host side, NumPy) turns them into the table's
-  values (e.g. the oracle's blocking codes into names).
+  values (e.g. the oracle's blocking codes into names); ``text`` names the extra columns
+  that hold text. In the runs table every extra column has one type in every chunk
+  (whichever methods a chunk holds, so part files concatenate): text columns are
+  strings (missing: null), the others floats of the run's dtype (a bool is 1.0 / 0.0).
 
 The method is static per group: ``Settings.method`` is pytree metadata, so the batch
 engine compiles one kernel per method and runs each chunk's rows of a method through
@@ -66,6 +69,7 @@ class Method:
     prepare: Callable[[Any, float], dict] | None = None
     replay_init: Callable[[Any, Any], Any] | None = None
     columns: Callable[[dict], dict] | None = None
+    text: tuple[str, ...] = ()
 
     def __post_init__(self):
         step = self.init is not None and self.update is not None

@@ -475,6 +475,8 @@ def _solve_rows(paths: Path, settings: Settings, steps: int, dt, *, half: int):
         orientation_max=nan(), path_time=nan(), reversal_rate=nan(6), max_q7dot=nan(), base_switches=neg(),
         base_switch_rate=nan(),
     )
+    # In the runs table: feasible 1.0 / 0.0 and blocking_step a float (-1 where feasible),
+    # NaN on rows of other methods (jaxik._methods: extra columns are floats or text).
     extras = {"feasible": f, "oracle_progress": summ.progress, "J_star": summ.J_star,
               "blocking": summ.blocking, "blocking_step": summ.blocking_step}
     return m, extras
@@ -505,7 +507,7 @@ def _method():
         "The feasibility oracle: a min-max DP over the q7 grid (jaxik._oracle); can any base motion "
         "follow the path cleanly, and at what least peak J (J_star)?",
         params=OracleParams, solve=_solve_rows, prepare=_prepare, update=_replay_update,
-        replay_init=_replay_init, metrics=ORACLE_COLUMNS, columns=_columns)
+        replay_init=_replay_init, metrics=ORACLE_COLUMNS, columns=_columns, text=("blocking",))
 
 
 ORACLE = _method()
