@@ -15,7 +15,7 @@ from ._analysis import (
     fmt_real,
     summary_table,
 )
-from ._load import ReportError, check_runs, load_runs, runs_path
+from ._load import ReportError, check_runs, load_runs, runs_path, solver_methods
 from ._render import Doc, to_html, to_markdown
 
 FIG_DIR = "figures"
@@ -96,9 +96,16 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
         runs = check_runs(runs)
     pair = _paper.as_pair(paper_runs)
 
+    # Issue 9: the oracle's rows are the yardstick of the comparison only; every other part
+    # of the report (summary table, best setting, figures) reads the resolvers' rows.
+    versus = _compare.compare(runs) if _compare.has_oracle(runs) else {}
+    solvers = _compare.solver_rows(runs)
+    if solvers.any() and not solvers.all():
+        runs = runs[~solvers].reset_index(drop=True)
+        if summary is not None and "method" in summary:
+            summary = summary[~summary["method"].isin(solver_methods())].reset_index(drop=True)
     summ = summary_table(runs, summary)
     found = compute_findings(runs, summ, robust_level)
-    versus = _compare.compare(runs) if _compare.has_oracle(runs) else {}  # issue 9: methods vs the oracle
     found += [Finding("regret", fam, text, values) for fam, text, values in _compare.findings(runs, versus)]
     notes: list[str] = []
 

@@ -33,6 +33,13 @@ from jaxik.table import INDICATORS, JOINTS6
 LIMIT_NEAR = 0.99  # a dead end "at the q7 limit": |q7| reached 99 % of q7_max
 
 
+def solver_rows(runs: pd.DataFrame) -> np.ndarray:
+    """Rows of whole-path solvers (the oracle): yardsticks, not resolvers."""
+    from ._load import solver_methods
+
+    return runs["method"].astype(str).isin(solver_methods()).to_numpy()
+
+
 def has_oracle(runs: pd.DataFrame) -> bool:
     return "method" in runs and bool((runs["method"] == "oracle").any()) and "feasible" in runs
 

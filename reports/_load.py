@@ -70,6 +70,14 @@ def load_runs(run_dir) -> pd.DataFrame:
     return check_runs(runs, str(path))
 
 
+def solver_methods() -> tuple[str, ...]:
+    """The registered whole-path solvers (``oracle``): their rows are yardsticks, not runs
+    of a resolver, and the report compares the others against them (reports._compare)."""
+    import jaxik
+
+    return tuple(m.name for m in jaxik.methods.registered() if not m.is_step)
+
+
 def check_runs(runs: pd.DataFrame, where: str = "runs table") -> pd.DataFrame:
     """Validate the columns the report needs and add the identifiers if absent."""
     if len(runs) == 0:
@@ -90,11 +98,14 @@ def check_runs(runs: pd.DataFrame, where: str = "runs table") -> pd.DataFrame:
                 raise ReportError(f"{where}: column {col!r} must be boolean (True/False), got values such as {v.iloc[0]!r}")
             runs[col] = num.astype(bool)
     numeric = [c for c in REQUIRED if c not in BOOL_COLUMNS and c not in ("method", "stop_reason")]
+    # A whole-path solver's rows (the oracle) hold NaN where a column depends on which
+    # optimal plan is taken (jaxik._oracle._solve_rows): only step methods must be finite.
+    stepped = ~runs["method"].astype(str).isin(solver_methods())
     for col in numeric:
         num = pd.to_numeric(runs[col], errors="coerce")
-        if num.isna().any():
+        if num[stepped].isna().any():
             raise ReportError(f"{where}: column {col!r} must be numeric and finite; "
-                              f"{int(num.isna().sum())} row(s) are not numbers")
+                              f"{int(num[stepped].isna().sum())} row(s) are not numbers")
         runs[col] = num
     codes = pd.to_numeric(runs["stop_reason"], errors="coerce")
     if codes.notna().all():  # integer codes instead of names

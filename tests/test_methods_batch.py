@@ -93,7 +93,12 @@ def test_soundness_on_the_batch_rows(batch):
     assert clean.any()  # measured: 4 of 8
     assert np.all(orc["feasible"].to_numpy()[clean] == 1)
     peak = relay[[f"max_J{j}" for j in range(1, 7)]].to_numpy().max(-1)
-    assert np.all(orc["J_star"].to_numpy()[clean] <= peak[clean] + 1e-5)
+    # J_star <= the relay's peak, up to the relay's float32 sum of q7 (off the grid by ~1e-5 m).
+    assert np.all(orc["J_star"].to_numpy()[clean] <= peak[clean] + 2e-5)
+    # The oracle's progress is 1 exactly where it is feasible, and bounds the relay's.
+    f = orc["feasible"].to_numpy() == 1
+    assert np.all(orc["oracle_progress"].to_numpy()[f] == 1.0) and np.all(orc["oracle_progress"].to_numpy()[~f] < 1)
+    assert np.all(relay["progress"].to_numpy()[clean] <= orc["oracle_progress"].to_numpy()[clean] + 1e-6)
 
 
 def test_simulate_replays_the_oracle_plan(batch):

@@ -136,40 +136,6 @@ def test_replayed_plan_is_clean_with_peak_J_star(paper_oracle):
     assert res.J_star == pytest.approx(0.7298, abs=1e-3)
 
 
-def test_relay_clean_implies_oracle_feasible():
-    steps, dt, n = 300, 0.01, 32
-    settings = Settings()
-    table = jaxik.stack_settings([settings] * n)
-    found = 0
-    for family in (jaxik.SeedLike(),):
-        paths = jaxik.sample_family(family, 11, np.arange(n))
-        relay = jaxik.batch_metrics(paths, table, steps, dt)
-        half = _oracle.half_width(0.3, 3.0, dt, 1)
-        orc = _oracle_batch_jit(paths, table, steps, dt, half)
-        clean = np.asarray(relay.clean)
-        peak = np.max(np.asarray(relay.max_J), -1)
-        feas = np.asarray(orc.feasible)
-        assert np.all(feas[clean]), np.flatnonzero(clean & ~feas)
-        # J_star <= the relay's peak, up to the relay's float32 sum of q7 (off the grid by ~1e-5 m).
-        assert np.all(np.asarray(orc.J_star)[clean] <= peak[clean] + 2e-5)
-        # The oracle's progress bounds the relay's clean prefix from above.
-        assert np.all(np.asarray(orc.progress)[feas] == 1.0)
-        found += int(clean.sum())
-        # The single-trajectory entry agrees with the batch kernel on the same paths.
-        traj = jaxik.sample_paths(family, 11, [0, 1], steps, dt)
-        for i in range(2):
-            one = jaxik.oracle(traj[i], settings)
-            assert one.feasible == feas[i] and one.blocking == _oracle.BLOCKING[int(orc.blocking[i])]
-            assert one.J_star == pytest.approx(float(orc.J_star[i]), abs=1e-6)
-            assert one.progress == pytest.approx(float(orc.progress[i]), abs=1e-6)
-    assert found >= 5
-
-
-@jax.jit
-def _oracle_batch_core(paths, table):
-    return _oracle.oracle_batch(paths, table, 300, 0.01, half=_oracle.half_width(0.3, 3.0, 0.01, 1))
-
-
-def _oracle_batch_jit(paths, table, steps, dt, half):
-    assert (steps, dt) == (300, 0.01)
-    return _oracle_batch_core(paths, table)
+# Soundness on random batches (relay clean => oracle feasible, J_star <= the relay's peak J)
+# and the single-trajectory entry against the batch kernel: tests/test_methods_batch.py,
+# on the rows of jaxik.run_batch itself.
