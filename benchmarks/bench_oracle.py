@@ -25,6 +25,10 @@ Measured 2026-12-16 on the shared 2-core machine (float32, seed_like, default se
   slower than the primal (two joints' tangents together: 1977 ns against 85 ns an element).
   But the flag is not free: under it tests/test_gradient.py's float64 slope check fails
   (23 of 400 poses off the central differences by up to 6e-2), so it is no fix as is.
+- Phase 2 (after the faster IK/FK merge, default emitters, load 7.6): ``--step-cost``
+  relay 0.456, gradient 0.937 CPU-µs per trajectory-step (2.06x; the 1.5x target is still
+  open). Tried: the primal probe once plus the tangent of the scalar Φ alone (no aux):
+  0.99 -> 1.01 µs (no gain, 1024 x 200 rows at load 8.4), so it was not kept.
 """
 
 from __future__ import annotations

@@ -85,7 +85,8 @@ def potential_and_slope(pose: Pose, q7, arm: ArmParams, gen: GeneratorParams, ta
     costs about one IK); with ``XLA_FLAGS=--xla_cpu_use_fusion_emitters=false`` the
     gradient step is 1.19x the relay's (measured), but then this very slope disagrees
     with central differences in float64 at 23 of 400 test poses (up to 6e-2): the
-    flag changes results, so it is not set here and the 1.5x target is open.
+    flag changes results, so it is not set here and the 1.5x target is open. After the
+    faster IK/FK (phase 2) the default emitters give 2.06x (measured, load 7.6).
     """
     one = jnp.ones_like(q7)
     phi, dphi, aux = jax.jvp(lambda x: potential(pose, x, arm, gen, tau), (q7,), (one,), has_aux=True)
