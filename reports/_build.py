@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-from . import _figures, _paper
+from . import _compare, _figures, _paper
 from ._analysis import (
     DEFAULT_ROBUST_LEVEL,
     RATE_NAMES,
@@ -15,7 +15,7 @@ from ._analysis import (
     fmt_real,
     summary_table,
 )
-from ._load import ReportError, check_runs, load_runs, runs_path
+from ._load import ReportError, check_runs, load_runs, runs_path, solver_methods
 from ._render import Doc, to_html, to_markdown
 
 FIG_DIR = "figures"
@@ -96,8 +96,17 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
         runs = check_runs(runs)
     pair = _paper.as_pair(paper_runs)
 
+    # Issue 9: the oracle's rows are the yardstick of the comparison only; every other part
+    # of the report (summary table, best setting, figures) reads the resolvers' rows.
+    versus = _compare.compare(runs) if _compare.has_oracle(runs) else {}
+    solvers = _compare.solver_rows(runs)
+    if solvers.any() and not solvers.all():
+        runs = runs[~solvers].reset_index(drop=True)
+        if summary is not None and "method" in summary:
+            summary = summary[~summary["method"].isin(solver_methods())].reset_index(drop=True)
     summ = summary_table(runs, summary)
     found = compute_findings(runs, summ, robust_level)
+    found += [Finding("regret", fam, text, values) for fam, text, values in _compare.findings(runs, versus)]
     notes: list[str] = []
 
     heat, n1 = _figures.heatmaps(summ)
@@ -154,6 +163,8 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
     if varied:
         doc.p("Parameters varied: " + "; ".join(f"{f} {m}: {', '.join(v)}" for (f, m), v in varied.items())
               + ". Every other setting column is constant within its method.")
+    if versus:
+        _compare.section(doc, versus)
     doc.h(2, "Clean completion over the J_th × q̇7* grid")
     if heat:
         doc.figures(heat)
@@ -187,5 +198,5 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
     return {
         "html": html_path, "md": md_path, "figures": fig_paths, "summary": summ,
         "findings": [f.as_dict() for f in found], "findings_md": md_findings, "notes": notes,
-        "paper": scenario,
+        "paper": scenario, "compare": versus,
     }
