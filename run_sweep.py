@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import warnings
 from pathlib import Path
 
 DEFAULT_SWEEP = Path(__file__).resolve().parent / "sweeps" / "default.toml"
@@ -24,8 +25,11 @@ def parser() -> argparse.ArgumentParser:
     a("--trajectories", type=int, metavar="N", help="trajectories per setting and family (overrides the file)")
     a("--seed", type=int, metavar="S", help="PRNG seed of the path families and random axes (overrides the file)")
     a("--dtype", choices=("float32", "float64"), help="floating-point precision (overrides the file)")
-    a("--force", action="store_true", help="overwrite an existing output folder")
+    a("--force", action="store_true", help="replace an existing output folder (only one written by jaxik: "
+      "a folder without jaxik's .jaxik-run marker is refused)")
     a("--resume", metavar="DIR", help="complete an interrupted run in DIR (same sweep and options)")
+    a("--max-rows", type=int, metavar="N", help="refuse a sweep of more than N (family, setting, trajectory) rows "
+      "(default: the limit follows from the machine's available memory)")
     a("--no-recording", action="store_true", help="skip recording.rrd")
     a("--no-report", action="store_true", help="skip report.html/report.md")
     a("--quiet", action="store_true", help="no progress bar")
@@ -36,7 +40,7 @@ def parser() -> argparse.ArgumentParser:
     g("--process-id", type=int, metavar="I", help="this process's id in [0, N)")
     g("--distributed", choices=("auto",), help="'auto': let jax.distributed.initialize() detect the cluster (e.g. SLURM)")
     g("--connect-timeout", type=int, default=60, metavar="S",
-      help="seconds to wait for the coordinator and the other processes (default 60)")
+      help="seconds to wait for the coordinator and the other processes, in (0, 86400] (default 60)")
     return p
 
 
@@ -45,18 +49,33 @@ def fail(msg) -> int:
     return 2
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None, _default=warnings.showwarning):
+    """jaxik's own warnings (a part recomputed on resume) as one line; others as Python shows them."""
+    from jaxik._runner import PartWarning
+
+    if issubclass(category, PartWarning):
+        print(f"run_sweep.py: warning: {message}", file=sys.stderr, flush=True)
+    else:
+        _default(message, category, filename, lineno, file, line)
+
+
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
     import jaxik
     from jaxik import _distributed as dist
     from jaxik import _runner as R
 
+    # User errors: one line naming the file, key or flag and the value, exit 2. Any other
+    # exception is a bug and keeps its traceback.
+    user_errors = (R.RunError, jaxik.SweepError, dist.DistributedError, ValueError)
     try:  # everything is checked before JAX starts or anything is compiled
         R.check_cli_args(args)
         sweep = jaxik.load_sweep(args.sweep, {"trajectories": args.trajectories, "seed": args.seed, "dtype": args.dtype})
-    except (R.RunError, jaxik.SweepError) as e:
+        out = Path(args.resume or args.out) if (args.resume or args.out) else R.default_out(sweep)
+        if not args.distributed and args.process_id in (None, 0):  # process 0 (or alone) judges the folder
+            out = R.preflight(sweep, out, resume=bool(args.resume), force=args.force, max_rows=args.max_rows)
+    except user_errors as e:
         return fail(e)
-    out = Path(args.resume or args.out or R.default_out(sweep))
     R.use_compile_cache(os.environ.get("JAXIK_CACHE"))
     try:  # platform, CPU devices and the multi-process runtime, then JAX's backends
         group = dist.start(args.coordinator, args.num_processes, args.process_id, args.distributed,
@@ -64,16 +83,18 @@ def main(argv=None) -> int:
     except dist.DistributedError as e:
         return fail(e)
     bar = None if args.quiet else R.progress_bar(sweep, group)
+    shown, warnings.showwarning = warnings.showwarning, _show_warning
     try:
         res = jaxik.run_sweep(sweep, out, resume=bool(args.resume), force=args.force, recording=not args.no_recording,
-                              report=not args.no_report, progress=bar, group=group)
-    except (R.RunError, dist.DistributedError) as e:
+                              report=not args.no_report, progress=bar, group=group, max_rows=args.max_rows)
+    except (R.RunError, jaxik.SweepError, dist.DistributedError, R.FolderError) as e:
         return fail(e)
     except KeyboardInterrupt:
         print(f"\ninterrupted: finished chunks are kept in {out}/parts; complete the run with\n"
               f"  python run_sweep.py {args.sweep} --resume {out}", file=sys.stderr)
         return 130
     finally:
+        warnings.showwarning = shown
         if bar:
             bar.close()
         group.close()

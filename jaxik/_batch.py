@@ -33,6 +33,7 @@ from ._params import Settings, cast_floats
 from ._paths import Path, arc_length_at, evaluate, sample
 from ._table import metrics_columns, settings_columns, settings_frame
 from ._trajectory import Trajectory
+from ._validate import check_uint32
 
 DEFAULT_CHUNK = 4096
 DEFAULT_UNROLL = 1
@@ -303,6 +304,10 @@ def iter_batch(
     """
     fam = _resolve_family(family)
     validate(n_paths, steps, dt, chunk_size)
+    # The kernel takes the seed as uint32 and the ids as int32: refuse what would wrap.
+    seed = int(check_uint32("seed", seed))
+    if n_paths > 2**31 - 1:
+        raise ValueError(f"n_paths must be at most 2**31 - 1 (trajectory ids are int32), got {n_paths!r}")
     if devices is None:
         use_host_devices()
     settings = Settings() if settings is None else settings
@@ -388,7 +393,7 @@ def sample_paths(family, seed: int, ids, steps: int, dt: float, speed=Settings.t
     """
     validate(1, steps, dt, 1)
     dtype_name = _resolve_dtype(dtype)
-    ids = np.atleast_1d(np.asarray(ids))
+    ids = np.atleast_1d(check_uint32("ids", ids))
     with jax.enable_x64(dtype_name == "float64"):
         paths = sample_family(family, seed, ids, dtype_name)
         speed = np.broadcast_to(np.asarray(speed, dtype_name), ids.shape)
@@ -400,5 +405,7 @@ def sample_family(family, seed: int, ids, dtype=None) -> Path:
     object) for ``seed``: ``family.sample(key_i, dtype)`` with ``key_i`` of ``(seed, i)``."""
     fam = _resolve_family(family)
     dtype = jnp.dtype(_resolve_dtype(dtype))
-    keys = path_keys(seed, np.atleast_1d(np.asarray(ids)))
+    # ids and seed enter the PRNG as uint32: a value outside [0, 2**32) would silently
+    # wrap into another trajectory's key.
+    keys = path_keys(int(check_uint32("seed", seed)), np.atleast_1d(check_uint32("ids", ids)))
     return jax.vmap(lambda k: fam.sample(k, dtype))(keys)

@@ -4,28 +4,47 @@ The data flows one way: sweep file → settings → batch kernel (chunks written
 finish under ``parts/``) → ``runs.parquet`` → summary, recording and report. A folder's
 ``sweep.toml`` and ``meta.json`` record what it holds, so ``resume`` finishes only the
 missing chunks and refuses a folder written by a different sweep.
+
+The folder's guarantees are :mod:`jaxik._folder`'s: everything (sweep, options, size,
+path) is validated before the folder is created; process 0 holds the folder's exclusive
+lock for the whole run; ``--force`` replaces only a folder holding jaxik's marker; every
+part is recorded in the manifest once written and verified on resume (a part that fails
+is recomputed, with a :class:`PartWarning` naming it); the merged table is checked to hold
+exactly one row per (family, setting, trajectory) before it replaces ``runs.parquet``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import platform
 import subprocess
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path as FsPath
 
 import numpy as np
 import pandas as pd
 
+from . import _folder
+from ._folder import FolderError, PartSpec
 from ._sweep import Sweep
 
-PARTS = "parts"
+PARTS = _folder.PARTS
+# What a run writes into its folder besides parts/: --force removes exactly these (and
+# parts/), never anything else a jaxik folder may hold.
+OUTPUTS = ("runs.parquet", "runs.parquet.tmp", "summary.csv", "summary.parquet", "recording.rrd", "report.html",
+           "report.md", "sweep.toml", "meta.json", "meta.tmp")
 
 
 class RunError(RuntimeError):
     """A run that cannot proceed (bad output folder, mismatched resume...); exit code 2."""
+
+
+class PartWarning(UserWarning):
+    """A part of a resumed run failed its verification and is recomputed."""
 
 
 @dataclass(frozen=True)
@@ -50,31 +69,97 @@ def tasks(sweep: Sweep) -> list[Task]:
     return [Task(f, c) for f in range(len(sweep.families)) for c in range(plan.n_chunks)]
 
 
-def prepare_folder(out: FsPath, sweep: Sweep, *, force: bool, resume: bool) -> None:
-    """Create (or check, on resume) the output folder and record the sweep in it."""
+def part_specs(sweep: Sweep) -> list[PartSpec]:
+    """What every part of the plan must hold, in task order (:func:`tasks`)."""
+    plan = sweep_plan(sweep)
+    return _folder.expected_parts([f.name for f in sweep.families], plan.n_rows, plan.chunk_size)
+
+
+def check_resume_folder(out: FsPath, sweep: Sweep) -> None:
+    """That ``out`` holds this sweep's ``meta.json`` and a ``parts/`` folder (``RunError``)."""
     meta = out / "meta.json"
+    try:
+        recorded = json.loads(meta.read_text())
+    except FileNotFoundError:
+        raise RunError(f"--resume {out}: no meta.json, not a complete jaxik run folder; nothing was changed") from None
+    except (OSError, ValueError) as e:
+        why = e.strerror if isinstance(e, OSError) else f"not valid JSON ({str(e).splitlines()[0]})"
+        raise RunError(f"--resume {out}: meta.json cannot be read: {why}; nothing was changed") from None
+    fp = recorded.get("fingerprint") if isinstance(recorded, dict) else None
+    if not isinstance(fp, str):
+        raise RunError(f"--resume {out}: meta.json holds no sweep fingerprint (not written by jaxik, or damaged); "
+                       "nothing was changed")
+    if fp != sweep.fingerprint():
+        raise RunError(f"--resume {out}: the folder was written by a different sweep "
+                       f"(fingerprint {fp}, this sweep {sweep.fingerprint()}); nothing was changed")
+    if not (out / PARTS).is_dir():
+        raise RunError(f"--resume {out}: no {PARTS}/ folder, so there is nothing to resume; start a new run with "
+                       f"--out (or --force {out}); nothing was changed")
+
+
+def preflight(sweep: Sweep, out, *, resume: bool = False, force: bool = False, max_rows: int | None = None) -> FsPath:
+    """Every check a run makes before it creates or changes anything: the size of the plan
+    (:func:`jaxik._folder.check_size`, ``--max-rows``), the settings (built once, so values
+    that pass validation cannot fail after the folder is set up), the output path and what
+    may be done with it (:func:`jaxik._folder.check_out`, ``check_reuse``) and, on resume,
+    the folder's ``meta.json`` and ``parts/``. Returns the absolute folder. Raises
+    :class:`jaxik._folder.FolderError` or :class:`RunError`."""
+    est = _folder.estimate(sweep.trajectories, len(sweep.settings), sweep.steps, sweep.dtype,
+                           n_families=len(sweep.families))
+    _folder.check_size(est, max_rows=max_rows, n_trajectories=sweep.trajectories)
+    sweep.build_settings()
+    out = _folder.check_out(out, "--resume" if resume else "--out")
+    _folder.check_reuse(out, force=force, resume=resume)
     if resume:
-        if not out.is_dir():
-            raise RunError(f"--resume {out}: no such folder")
-        if not meta.is_file():
-            raise RunError(f"--resume {out}: no meta.json, not a jaxik run folder")
-        recorded = json.loads(meta.read_text()).get("fingerprint")
-        if recorded != sweep.fingerprint():
-            raise RunError(f"--resume {out}: the folder was written by a different sweep "
-                           f"(fingerprint {recorded}, this sweep {sweep.fingerprint()}); nothing was changed")
-        return
-    if out.exists() and any(out.iterdir()):
-        if not force:
-            raise RunError(f"output folder {out} exists; pass --force to overwrite it or --resume {out} to complete it")
-        if meta.is_file():
-            # Only a previous run's own outputs are removed.
-            for name in ("runs.parquet", "summary.csv", "summary.parquet", "recording.rrd", "report.html", "report.md"):
-                (out / name).unlink(missing_ok=True)
-            for p in (out / PARTS).glob("*.parquet") if (out / PARTS).is_dir() else ():
+        check_resume_folder(out, sweep)
+    return out
+
+
+def _clear_outputs(out: FsPath) -> None:
+    """Remove a previous run's own outputs (the folder holds jaxik's marker)."""
+    import shutil
+
+    for name in OUTPUTS:
+        (out / name).unlink(missing_ok=True)
+    if (out / PARTS).is_dir():
+        shutil.rmtree(out / PARTS)
+    figures = out / "figures"
+    if figures.is_dir():
+        for p in figures.glob("*"):
+            if p.is_file():
                 p.unlink()
-    (out / PARTS).mkdir(parents=True, exist_ok=True)
+
+
+def prepare_folder(out: FsPath, sweep: Sweep, mode: str) -> list[int]:
+    """Set up the claimed (locked) folder for ``mode`` (``"new"``, ``"replace"``,
+    ``"resume"``) and return the indices of the tasks still to compute.
+
+    On resume every part is verified against the manifest (:func:`jaxik._folder.verify_parts`);
+    a part that fails is removed with its entry and recomputed, and a
+    :class:`PartWarning` names it and says why. A missing part is simply computed.
+    """
+    parts = out / PARTS
+    specs = part_specs(sweep)
+    if mode == "resume":
+        check_resume_folder(out, sweep)  # again, under the lock
+        for p in parts.glob("*.tmp"):  # a part being written when the run died
+            p.unlink()
+        _, bad = _folder.verify_parts(parts, specs)
+        failed = [(spec, why) for spec, why in bad if why != "missing"]
+        for spec, why in failed:
+            _folder.forget_part(parts, spec)
+        if failed:
+            names = "; ".join(f"{spec.name} ({why})" for spec, why in failed)
+            warnings.warn(f"{out}: {len(failed)} part(s) failed verification and are recomputed: {names}",
+                          PartWarning, stacklevel=2)
+        bad_names = {spec.name for spec, _ in bad}
+        return [i for i, spec in enumerate(specs) if spec.name in bad_names]
+    if mode == "replace":
+        _clear_outputs(out)
+    parts.mkdir(parents=True, exist_ok=True)
     (out / "sweep.toml").write_text(sweep.source)
     write_meta(out, sweep, {})
+    return list(range(len(specs)))
 
 
 def write_meta(out: FsPath, sweep: Sweep, extra: dict) -> dict:
@@ -128,6 +213,7 @@ def compute(out: FsPath, sweep: Sweep, todo: list[Task], progress=None) -> dict:
     sframe = settings_frame(built)
     labels = np.array([s.get("label", "") for s in sweep.settings], dtype=object)
     parts = out / PARTS
+    specs = {spec.name: spec for spec in part_specs(sweep)}
     pending = [t for t in todo if not (parts / t.part_name(sweep)).is_file()]
     rows_done = 0
     t0 = time.perf_counter()
@@ -140,6 +226,7 @@ def compute(out: FsPath, sweep: Sweep, todo: list[Task], progress=None) -> dict:
         tmp = parts / (t.part_name(sweep) + ".tmp")
         df.to_parquet(tmp, index=False)
         tmp.replace(parts / t.part_name(sweep))  # a part exists only once complete
+        _folder.record_part(parts, specs[t.part_name(sweep)])  # then its manifest entry
         rows_done += len(df)
         if progress is not None:
             progress(len(df) * sweep.steps)
@@ -154,21 +241,38 @@ def missing_parts(out: FsPath, sweep: Sweep) -> list[Task]:
 
 
 def merge(out: FsPath, sweep: Sweep) -> None:
-    """Stream every part (in task order) into ``runs.parquet``, one part in memory at a time."""
+    """Stream every part (in task order) into ``runs.parquet``, one part in memory at a time.
+
+    Every part is verified first (processes > 0 wrote theirs), and the rows are counted
+    as they stream by (:class:`jaxik._folder.RowCheck`): the table replaces
+    ``runs.parquet`` only if it holds exactly one row per (family, setting, trajectory).
+    """
     import pyarrow.parquet as pq
 
-    missing = missing_parts(out, sweep)
-    if missing:
-        raise RunError(f"{out}: {len(missing)} chunk(s) missing, e.g. {missing[0].part_name(sweep)}; "
+    _, bad = _folder.verify_parts(out / PARTS, part_specs(sweep))
+    if bad:
+        spec, why = bad[0]
+        raise RunError(f"{out}: {len(bad)} part(s) cannot be merged, e.g. {spec.name} ({why}); "
                        f"complete them with --resume {out}")
+    check = _folder.RowCheck([f.name for f in sweep.families], len(sweep.settings), sweep.trajectories)
     tmp = out / "runs.parquet.tmp"
     writer = None
     try:
         for t in tasks(sweep):
             table = pq.read_table(out / PARTS / t.part_name(sweep))
+            check.add(*(table.column(k).to_numpy(zero_copy_only=False) for k in ("family", "setting", "trajectory")))
             if writer is None:
                 writer = pq.ParquetWriter(tmp, table.schema)
             writer.write_table(table.cast(writer.schema))
+        if writer is not None:
+            writer.close()
+            writer = None
+        check.finish()
+    except FolderError as e:
+        if writer is not None:
+            writer.close()
+        tmp.unlink(missing_ok=True)
+        raise RunError(f"{out}: {e}; runs.parquet was not written") from None
     finally:
         if writer is not None:
             writer.close()
@@ -317,32 +421,41 @@ class SweepResult:
 
 def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, overrides: dict | None = None,
               recording: bool = True, report: bool = True, paper: bool = True, progress=None,
-              group=None) -> SweepResult:
+              group=None, max_rows: int | None = None) -> SweepResult:
     """Run a sweep into an output folder: parts, ``runs.parquet``, summary, report,
     recording and ``meta.json`` (what ``run_sweep.py`` does).
 
     Args:
         sweep: a sweep file's path or a :class:`jaxik.sweeps.Sweep`.
-        out: the output folder (default ``runs/<name>-<timestamp>``); with ``resume``,
-            the folder to complete (same sweep: its fingerprint is checked).
-        force: overwrite a previous run's outputs in ``out``.
+        out: the output folder (default ``runs/<name>-<timestamp>``, which never
+            resolves outside ``runs/``); with ``resume``, the folder to complete (same
+            sweep: its fingerprint is checked, every part verified).
+        force: replace a previous jaxik run in ``out`` (a folder holding jaxik's marker
+            only; any other non-empty folder is refused and left as it was).
         overrides: run-level keys replacing the file's (``trajectories``, ``seed``, ``dtype``).
         recording, report: write ``recording.rrd`` / ``report.html`` + ``report.md``.
         paper: re-simulate the seed's scenario (:func:`paper_scenario`) into both.
         progress: called as ``progress(trajectory_steps_done, total)`` after each chunk.
         group: a multi-process :class:`jaxik._distributed.Group` (from
             ``jaxik._distributed.start``); default: this process alone.
+        max_rows: refuse a plan of more rows than this (default: what the machine's
+            available memory allows, :func:`jaxik._folder.check_size`).
 
-    Returns a :class:`SweepResult`. Raises :class:`jaxik.sweeps.SweepError` (bad sweep),
-    :class:`RunError` (bad folder) or ``jaxik._distributed.DistributedError``.
+    Everything is validated (:func:`preflight`) before the folder is created; process 0
+    then holds the folder's exclusive lock until the run ends. Returns a
+    :class:`SweepResult`. Raises :class:`jaxik.sweeps.SweepError` (bad sweep),
+    :class:`jaxik._folder.FolderError` (bad folder or size; ``LockedError`` when another
+    run writes the folder), :class:`RunError` (bad resume) or
+    ``jaxik._distributed.DistributedError``; :class:`PartWarning` names parts recomputed
+    on resume.
     """
-    import datetime as _dt
-
     from . import _distributed as dist
     from ._sweep import load_sweep
 
     if resume and force:
         raise RunError("resume and force exclude each other")
+    if max_rows is not None and (isinstance(max_rows, bool) or not isinstance(max_rows, int) or max_rows < 1):
+        raise RunError(f"max_rows = {max_rows!r}: must be a positive integer")
     if not isinstance(sweep, Sweep):
         sweep = load_sweep(sweep, overrides)
     elif overrides:
@@ -350,9 +463,11 @@ def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, ove
     if out is None:
         if resume:
             raise RunError("resume needs the folder to complete (out)")
-        out = FsPath("runs") / f"{sweep.name}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
-    out = FsPath(out)
+        out = default_out(sweep)
     own_group = group is None
+    if own_group or group.process_id == 0:  # others never judge the folder: process 0 may be creating it
+        out = preflight(sweep, out, resume=resume, force=force, max_rows=max_rows)
+    out = FsPath(out)
     group = dist.start() if own_group else group
     try:
         return _run(sweep, out, group, resume=resume, force=force, recording=recording, report=report,
@@ -366,15 +481,22 @@ def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, ove
 
 
 def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, paper, progress) -> SweepResult:
+    with contextlib.ExitStack() as claim:
+
+        def prepare():  # process 0 only, once every process has shown the same sweep
+            # The lock is held from here to the end of the run (the ExitStack closes it).
+            mode = claim.enter_context(_folder.claim_folder(out, force=force, resume=resume))
+            return prepare_folder(out, sweep, mode)
+
+        return _run_claimed(sweep, out, group, prepare, recording=recording, report=report, paper=paper,
+                            progress=progress)
+
+
+def _run_claimed(sweep: Sweep, out: FsPath, group, prepare, *, recording, report, paper, progress) -> SweepResult:
     import datetime as _dt
 
     t_start = time.perf_counter()
     all_tasks = tasks(sweep)
-
-    def prepare():  # process 0 only, once every process has shown the same sweep
-        prepare_folder(out, sweep, force=force, resume=resume)
-        return [i for i, t in enumerate(all_tasks) if not (out / PARTS / t.part_name(sweep)).is_file()]
-
     pending = group.agree(sweep.fingerprint(), prepare, out)
     todo = [all_tasks[i] for i in group.share(pending)]
     plan = sweep_plan(sweep)
@@ -433,14 +555,23 @@ def check_process_args(coordinator, num_processes, process_id, distributed, out)
                        "shared by every process")
 
 
+# A day: longer than any cluster's start-up, and far inside the runtime's 32-bit
+# millisecond timeouts (jaxik._distributed.FOREVER_S).
+MAX_CONNECT_TIMEOUT_S = 86400
+
+
 def check_cli_args(args) -> None:
     """The options of ``run_sweep.py`` that need no sweep (``RunError``)."""
     if args.force and args.resume:
         raise RunError("--force and --resume exclude each other")
     if args.trajectories is not None and args.trajectories < 1:
         raise RunError(f"--trajectories {args.trajectories}: must be >= 1")
-    if args.seed is not None and args.seed < 0:
-        raise RunError(f"--seed {args.seed}: must be >= 0")
+    if args.seed is not None and not 0 <= args.seed < 2**32:
+        raise RunError(f"--seed {args.seed}: must lie in [0, 2**32)")
+    if getattr(args, "max_rows", None) is not None and args.max_rows < 1:
+        raise RunError(f"--max-rows {args.max_rows}: must be >= 1")
+    if not 0 < args.connect_timeout <= MAX_CONNECT_TIMEOUT_S:
+        raise RunError(f"--connect-timeout {args.connect_timeout}: must lie in (0, {MAX_CONNECT_TIMEOUT_S}] seconds")
     check_process_args(args.coordinator, args.num_processes, args.process_id, args.distributed,
                        args.resume or args.out)
 
@@ -466,10 +597,12 @@ def progress_bar(sweep: Sweep, group) -> _Bar:
     return _Bar(sweep.name + tag)
 
 
-def default_out(sweep: Sweep) -> FsPath:
+def default_out(sweep: Sweep, root="runs") -> FsPath:
+    """``runs/<name>-<timestamp>``: one folder right under ``root``, whatever the name
+    (:func:`jaxik._folder.default_out` refuses a name that would lead elsewhere)."""
     import datetime as _dt
 
-    return FsPath("runs") / f"{sweep.name}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    return _folder.default_out(sweep.name, root, suffix=f"-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}")
 
 
 def use_compile_cache(cache: str | None) -> None:

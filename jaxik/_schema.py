@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from ._validate import check_range, check_shape_tail, concrete
+from ._validate import check_range, check_real, check_shape_tail, is_placeholder, is_user_value
 
 SCHEMA = "jaxik"
 INDICATOR_NAMES = ("J1", "J2", "J3", "J4", "J5", "J6")
@@ -160,27 +160,53 @@ def label(spec: Spec) -> str:
 
 
 # ---------------------------------------------------------------- checks of built objects
+def _user_leaves(obj):
+    """The values of ``obj``'s fields and of its nested dataclasses' fields (static ones skipped)."""
+    for f in dataclasses.fields(obj):
+        if f.metadata.get("static"):
+            continue
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v) and not isinstance(v, type):
+            yield from _user_leaves(v)
+        else:
+            yield v
+
+
 def check(obj, owner: str | None = None) -> None:
     """Check the concrete values of ``obj``'s declared fields (tracers pass through).
 
+    A user's value must be of the declared kind: strings, ``None``, booleans, complex
+    numbers and other objects are refused where a number is declared, never coerced
+    (issue 10, item 9). When no field of ``obj`` (nested parameter classes included)
+    holds a user's value, JAX is rebuilding the pytree from tracers, abstract values or
+    sentinels (``None``, ``object()``) under a transform, and nothing is checked.
     Messages name ``Owner.field`` and the value (``ValueError``).
     """
     owner = owner or type(obj).__name__
+    if not any(is_user_value(v) for v in _user_leaves(obj)):
+        return
     for s in specs(type(obj)):
+        if s.kind == "method":
+            continue  # static; Settings resolves and checks it against the registry
         name, value = f"{owner}.{s.key}", getattr(obj, s.key)
+        if is_placeholder(value):
+            continue
         if s.kind == "float":
+            arr = check_real(name, value)  # ValueError for None, str, bool, complex, objects
             if s.size is not None:
-                check_shape_tail(name, value, (s.size,))
+                check_shape_tail(name, arr, (s.size,))
             if s.range is not None:
-                check_range(name, value, lo=s.range.lo, hi=s.range.hi, lo_open=s.range.lo_open,
+                check_range(name, arr, lo=s.range.lo, hi=s.range.hi, lo_open=s.range.lo_open,
                             hi_open=s.range.hi_open)
             else:
-                check_range(name, value)
+                check_range(name, arr)
         elif s.kind == "indicators":
-            check_shape_tail(name, value, (len(INDICATOR_NAMES),))
-            arr = concrete(value)
-            if arr is not None and arr.dtype != bool:
-                raise ValueError(f"{name} must be booleans, got dtype {arr.dtype}")
+            arr = np.asarray(value) if isinstance(value, (np.ndarray, np.generic, list, tuple)) or hasattr(
+                value, "__array__") else None
+            if arr is None or arr.dtype != bool:
+                what = f"dtype {arr.dtype}" if arr is not None else repr(value)
+                raise ValueError(f"{name} must be a boolean mask over {list(INDICATOR_NAMES)}, got {what}")
+            check_shape_tail(name, arr, (len(INDICATOR_NAMES),))
         elif s.kind in ("int", "bool", "interval", "choice"):
             check_value(name, s, value)
 
