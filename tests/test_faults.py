@@ -1,0 +1,272 @@
+"""Fault tests of a sweep's output folder (issue 10): damaged parts on resume, a second
+writer, kill -9 during the merge, --force on a foreign folder, hostile names.
+
+One tiny sweep (4 trajectories × 3 settings, 40 steps, two chunks of 9 and 3 rows) is run once into a
+reference folder; each test works on a copy and compares with it. The CLI is called
+in-process (``run_sweep.main``) where no second process is needed; the two real
+processes are a lock holder that loads only ``jaxik/_folder.py`` and the run killed
+during its merge.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+import jaxik
+from jaxik import _folder
+from jaxik import _runner as R
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# One method (one kernel to compile), the shape of tests/test_schema.py's sweep (40 steps
+# at dt 0.02, tiles of 10 rows on 2 devices): the suite compiles it once.
+SWEEP = """
+name = "faults"
+seed = 3
+trajectories = 4
+dt = 0.02
+steps = 40
+chunk_size = 9
+worst = 1
+method = "fixed"
+
+[family]
+name = "seed_like"
+
+[grid]
+tool_speed = [0.2, 0.3, 0.4]
+"""
+PART0, PART1 = "seed_like-00000.parquet", "seed_like-00001.parquet"
+QUICK = dict(recording=False, report=False, paper=False)
+
+
+@pytest.fixture(scope="module")
+def sweep_file(tmp_path_factory):
+    f = tmp_path_factory.mktemp("faults") / "faults.toml"
+    f.write_text(SWEEP)
+    return f
+
+
+@pytest.fixture(scope="module")
+def reference(sweep_file):
+    """The uninterrupted run: its folder and its runs.parquet bytes."""
+    out = sweep_file.parent / "ref"
+    res = jaxik.run_sweep(sweep_file, out, **QUICK)
+    assert len(res.runs) == 12 and res.stats["computed_chunks"] == 2
+    return out, (out / "runs.parquet").read_bytes()
+
+
+@pytest.fixture
+def copy(reference, tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(reference[0], out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def cli():
+    spec = importlib.util.spec_from_file_location("run_sweep_cli", ROOT / "run_sweep.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _main(cli, monkeypatch, capsys, *args):
+    monkeypatch.setenv("JAXIK_CACHE", "off")  # the in-process CLI must not change the session's JAX config
+    rc = cli.main([*map(str, args), "--quiet", "--no-report", "--no-recording"])
+    return rc, capsys.readouterr().err
+
+
+def snapshot(folder: Path) -> dict:
+    """Every file under ``folder`` with its bytes' hash and mtime: what "nothing changes" means."""
+    return {str(p.relative_to(folder)): (hashlib.sha256(p.read_bytes()).hexdigest(), p.stat().st_mtime_ns)
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_every_part_is_recorded_in_the_manifest(reference):
+    out, _ = reference
+    for name, rows, first, last in ((PART0, 9, 0, 8), (PART1, 3, 9, 11)):
+        entry = json.loads((out / "parts" / "manifest" / f"{name}.json").read_text())
+        assert (entry["chunk"], entry["rows"], entry["first"], entry["last"]) == (int(name[-13:-8]), rows, first, last)
+        assert entry["sha256"] == _folder.file_sha256(out / "parts" / name)
+    assert _folder.is_jaxik_folder(out)
+
+
+@pytest.mark.parametrize("damage, why", [
+    (lambda p: os.truncate(p / PART1, 1000), "truncated or replaced: 1000 bytes"),
+    (lambda p: (p / PART1).write_bytes(b""), "empty file"),
+    # a copied part (another size) and one copied with its manifest entry
+    (lambda p: shutil.copyfile(p / PART0, p / PART1), r"truncated or replaced: \d+ bytes, the manifest recorded \d+"),
+    (lambda p: (shutil.copyfile(p / PART0, p / PART1),
+                shutil.copyfile(p / "manifest" / f"{PART0}.json", p / "manifest" / f"{PART1}.json")),
+     "manifest entry does not match the plan"),
+])
+def test_a_damaged_part_is_recomputed_with_a_warning(reference, copy, damage, why):
+    damage(copy / "parts")
+    (copy / "runs.parquet").unlink()
+    with pytest.warns(R.PartWarning, match=rf"1 part\(s\) failed verification.*{PART1} \({why}"):
+        res = jaxik.run_sweep(copy / "sweep.toml", copy, resume=True, **QUICK)
+    assert res.stats["computed_chunks"] == 1  # only the damaged part
+    assert (copy / "runs.parquet").read_bytes() == reference[1]
+    pd.testing.assert_frame_equal(pd.read_parquet(copy / "runs.parquet"), pd.read_parquet(reference[0] / "runs.parquet"))
+
+
+def test_the_cli_warns_in_one_line_naming_the_part(copy, cli, monkeypatch, capsys):
+    os.truncate(copy / "parts" / PART0, 10)
+    rc, err = _main(cli, monkeypatch, capsys, copy / "sweep.toml", "--resume", copy)
+    assert rc == 0
+    lines = [line for line in err.splitlines() if "warning" in line]
+    assert len(lines) == 1 and lines[0].startswith("run_sweep.py: warning: ") and PART0 in lines[0]
+
+
+def test_a_second_writer_is_refused_and_nothing_changes(copy, cli, monkeypatch, capsys):
+    # The first writer: another process holding the folder's lock with jaxik's own code.
+    holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
+        import importlib.util, sys
+        spec = importlib.util.spec_from_file_location("f", {str(ROOT / "jaxik" / "_folder.py")!r})
+        f = sys.modules["f"] = importlib.util.module_from_spec(spec); spec.loader.exec_module(f)
+        with f.lock_folder({str(copy)!r}):
+            print("locked", flush=True)
+            sys.stdin.read()
+    """)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        before = snapshot(copy)
+        for args in (("--resume", copy), ("--out", copy, "--force")):
+            rc, err = _main(cli, monkeypatch, capsys, copy / "sweep.toml", *args)
+            assert rc == 2, err
+            assert err.count("\n") == 1 and f"another jaxik run (pid {holder.pid}) is writing this folder" in err
+        with pytest.raises(_folder.LockedError):
+            jaxik.run_sweep(copy / "sweep.toml", copy, resume=True, **QUICK)
+        assert snapshot(copy) == before
+    finally:
+        holder.stdin.close()
+        holder.wait(timeout=30)
+
+
+def test_kill_9_during_the_merge_then_resume_gives_the_uninterrupted_result(reference, copy):
+    (copy / "runs.parquet").unlink()
+    # The run dies by SIGKILL while the merge has written the first part of the table.
+    script = textwrap.dedent(f"""
+        import os, signal
+        import jaxik
+        from jaxik import _folder
+        add = _folder.RowCheck.add
+        calls = []
+        def dying_add(self, *a):
+            calls.append(1)
+            if len(calls) == 2:
+                os.kill(os.getpid(), signal.SIGKILL)
+            return add(self, *a)
+        _folder.RowCheck.add = dying_add
+        jaxik.run_sweep({str(copy / "sweep.toml")!r}, {str(copy)!r}, resume=True, recording=False, report=False,
+                        paper=False)
+    """)
+    p = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                       env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    assert p.returncode == -signal.SIGKILL, p.stderr[-2000:]
+    assert (copy / "runs.parquet.tmp").is_file() and not (copy / "runs.parquet").exists()
+    # The kernel released the dead run's lock: resume at once.
+    res = jaxik.run_sweep(copy / "sweep.toml", copy, resume=True, **QUICK)
+    assert res.stats["computed_chunks"] == 0
+    assert (copy / "runs.parquet").read_bytes() == reference[1]
+    assert not (copy / "runs.parquet.tmp").exists()
+
+
+def test_force_on_a_foreign_folder_is_refused_byte_identical(tmp_path, sweep_file, cli, monkeypatch, capsys):
+    mine = tmp_path / "mine"
+    (mine / "parts").mkdir(parents=True)
+    (mine / "report.md").write_text("# my own report\n")
+    (mine / "sweep.toml").write_text("my notes\n")
+    (mine / "parts" / PART0).write_bytes(b"not jaxik's")
+    before = snapshot(mine)
+    rc, err = _main(cli, monkeypatch, capsys, sweep_file, "--out", mine, "--force")
+    assert rc == 2 and err.count("\n") == 1
+    assert f"--force {mine}: the folder was not written by jaxik (no .jaxik-run marker)" in err
+    with pytest.raises(_folder.FolderError, match="not written by jaxik"):
+        jaxik.run_sweep(sweep_file, mine, force=True, **QUICK)
+    assert snapshot(mine) == before and not (mine / _folder.LOCK).exists()
+
+
+def test_force_replaces_a_jaxik_folder_and_only_its_own_outputs(reference, copy):
+    (copy / "notes.txt").write_text("kept\n")
+    (copy / "parts" / "stray.parquet").write_bytes(b"x")
+    res = jaxik.run_sweep(copy / "sweep.toml", copy, force=True, **QUICK)
+    assert res.stats["computed_chunks"] == 2
+    assert (copy / "runs.parquet").read_bytes() == reference[1]
+    assert (copy / "notes.txt").read_text() == "kept\n" and not (copy / "parts" / "stray.parquet").exists()
+
+
+@pytest.mark.parametrize("edit, why", [
+    (lambda d: (d / "meta.json").write_text("{not json"), "meta.json cannot be read: not valid JSON"),
+    (lambda d: (d / "meta.json").write_text("[1, 2]"), "meta.json holds no sweep fingerprint"),
+    (lambda d: (d / "meta.json").unlink(), "no meta.json"),
+    (lambda d: (d / "meta.json").write_text(json.dumps({"fingerprint": "0123456789abcdef"})),
+     "written by a different sweep (fingerprint 0123456789abcdef"),
+    (lambda d: shutil.rmtree(d / "parts"), "no parts/ folder"),
+    (lambda d: (d / _folder.MARKER).unlink(), "no .jaxik-run marker"),
+])
+def test_resume_refuses_a_broken_or_foreign_folder(copy, cli, monkeypatch, capsys, edit, why):
+    edit(copy)
+    before = snapshot(copy)
+    rc, err = _main(cli, monkeypatch, capsys, copy / "sweep.toml", "--resume", copy)
+    assert rc == 2 and err.count("\n") == 1 and why in err, err
+    assert snapshot(copy) == before
+
+
+def test_the_merge_refuses_duplicate_rows_before_writing(copy):
+    """A part whose ids verify but whose setting column repeats another part's rows."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    sweep = jaxik.load_sweep(copy / "sweep.toml")
+    parts = copy / "parts"
+    t = pq.read_table(parts / PART1)
+    t = t.set_column(t.schema.get_field_index("setting"), "setting", pa.array([0] * len(t), t.schema.field("setting").type))
+    pq.write_table(t, parts / PART1)
+    _folder.record_part(parts, _folder.expected_parts(["seed_like"], 12, 9)[1])  # the manifest agrees
+    before = (copy / "runs.parquet").read_bytes()
+    with pytest.raises(R.RunError, match=r"runs table: row \(family 'seed_like', setting 0, trajectory \d\) appears "
+                                         r"more than once; runs.parquet was not written"):
+        R.merge(copy, sweep)
+    assert (copy / "runs.parquet").read_bytes() == before and not (copy / "runs.parquet.tmp").exists()
+
+
+@pytest.mark.parametrize("name", ["../../evil", "/tmp/jaxik-evil", "a/b/c", "new\\nline", "x" * 300, "..", ".hidden"])
+def test_a_hostile_name_without_out_never_writes_outside_runs(tmp_path, cli, monkeypatch, capsys, name):
+    work = tmp_path / "a" / "b" / "work"
+    work.mkdir(parents=True)
+    f = work / "s.toml"
+    f.write_text(SWEEP.replace('name = "faults"', f'name = "{name}"'))
+    monkeypatch.chdir(work)
+    rc, err = _main(cli, monkeypatch, capsys, f)
+    assert rc == 2 and err.count("\n") == 1 and f"{f}: name = " in err, err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["a", "b", "s.toml", "work"]
+    assert not Path("/tmp/jaxik-evil").exists()
+
+
+def test_a_safe_name_without_out_lands_in_runs(tmp_path, sweep_file, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = jaxik.run_sweep(sweep_file, **QUICK)
+    assert res.out.parent == (tmp_path / "runs").resolve() and res.out.name.startswith("faults-")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["runs"]
+
+
+def test_size_is_refused_before_the_folder_exists(tmp_path, sweep_file, cli, monkeypatch, capsys):
+    rc, err = _main(cli, monkeypatch, capsys, sweep_file, "--out", tmp_path / "big", "--max-rows", 11)
+    assert rc == 2 and "too large for --max-rows 11: 12 rows (3 settings) × 40 steps" in err
+    assert not (tmp_path / "big").exists()
+    res = jaxik.run_sweep(sweep_file, tmp_path / "fits", max_rows=12, **QUICK)  # just inside the limit
+    assert len(res.runs) == 12
