@@ -72,7 +72,7 @@ def main(argv=None) -> int:
         R.check_cli_args(args)
         sweep = jaxik.load_sweep(args.sweep, {"trajectories": args.trajectories, "seed": args.seed, "dtype": args.dtype})
         out = Path(args.resume or args.out) if (args.resume or args.out) else R.default_out(sweep)
-        if not args.distributed and args.process_id in (None, 0):  # process 0 (or alone) judges the folder
+        if not (args.distributed or args.coordinator):  # several processes: process 0 checks after the handshake
             out = R.preflight(sweep, out, resume=bool(args.resume), force=args.force, max_rows=args.max_rows)
     except user_errors as e:
         return fail(e)

@@ -465,13 +465,14 @@ def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, ove
             raise RunError("resume needs the folder to complete (out)")
         out = default_out(sweep)
     own_group = group is None
-    if own_group or group.process_id == 0:  # others never judge the folder: process 0 may be creating it
+    multi = not own_group and group.multi
+    if not multi:  # several processes: process 0 checks once all have shown the same sweep
         out = preflight(sweep, out, resume=resume, force=force, max_rows=max_rows)
     out = FsPath(out)
     group = dist.start() if own_group else group
     try:
         return _run(sweep, out, group, resume=resume, force=force, recording=recording, report=report,
-                    paper=paper, progress=progress)
+                    paper=paper, progress=progress, max_rows=max_rows, checked=not multi)
     except BaseException as e:
         group.abort(str(e) if not isinstance(e, KeyboardInterrupt) else "interrupted")
         raise
@@ -480,10 +481,14 @@ def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, ove
             group.close()
 
 
-def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, paper, progress) -> SweepResult:
+def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, paper, progress,
+         max_rows, checked) -> SweepResult:
+    """``checked``: :func:`preflight` ran already (one process); else process 0 runs it here."""
     with contextlib.ExitStack() as claim:
 
         def prepare():  # process 0 only, once every process has shown the same sweep
+            if not checked:
+                preflight(sweep, out, resume=resume, force=force, max_rows=max_rows)
             # The lock is held from here to the end of the run (the ExitStack closes it).
             mode = claim.enter_context(_folder.claim_folder(out, force=force, resume=resume))
             return prepare_folder(out, sweep, mode)

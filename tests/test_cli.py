@@ -100,7 +100,7 @@ def test_existing_folder_is_refused(finished, cache):
     before = (out / "runs.parquet").stat().st_mtime_ns
     p = _run([str(sweep), "--out", str(out), "--quiet"], cache)
     assert p.returncode == 2
-    assert "exists; pass --force" in p.stderr
+    assert "exists and is not empty; pass --force" in p.stderr
     assert (out / "runs.parquet").stat().st_mtime_ns == before
 
 

@@ -425,3 +425,61 @@ def test_trajectory_still_rebuilds_under_jax_transforms():
     two = jax.tree.map(lambda x: np.stack([x, x]), tr)
     assert jax.vmap(lambda x: x.r.sum())(two).shape == (2,)
     assert _traj(s=None).arc_length.shape == (5,)
+
+
+# ---------------------------------------------------------------- library strictness (issue 10, item 9)
+from jaxik._params import ArmParams, DriveParams, GeneratorParams, MetricParams  # noqa: E402
+
+
+@pytest.mark.parametrize("cls, field", [(ArmParams, "L2"), (ArmParams, "q_max"), (GeneratorParams, "J_th"),
+                                        (DriveParams, "v7_max"), (MetricParams, "jump_speed"),
+                                        (jaxik.Settings, "tool_speed")])
+@pytest.mark.parametrize("value, why", [("0.5", "got the string '0.5'"), (None, "got None"),
+                                        (0.5 + 0j, "got the complex number (0.5+0j)"), (True, "got the boolean True"),
+                                        (["0.5"] * 6, "must hold real numbers, got strings")])
+def test_parameter_classes_refuse_what_is_not_a_real_number(cls, field, value, why):
+    with pytest.raises(ValueError) as e:
+        cls(**{field: value})
+    msg = str(e.value)
+    assert msg.startswith(f"{cls.__name__}.{field} must ") and why in msg, msg
+
+
+def test_parameter_classes_keep_numbers_and_rebuild_under_jax_transforms():
+    import jax
+
+    st = jaxik.Settings(arm=ArmParams(L2=np.float32(0.7), q_max=np.full(6, 1.5)), tool_speed=1)
+    assert float(st.tool_speed) == 1.0 and float(st.arm.L2) == pytest.approx(0.7)
+    assert jax.jit(lambda s: s)(st).tool_speed == 1
+    assert jax.eval_shape(lambda s: s, st).arm.q_max.shape == (6,)
+    two = jaxik.stack_settings([st, jaxik.Settings()])
+    assert jax.vmap(lambda s: s.arm.L2 + s.tool_speed)(two).shape == (2,)
+    with pytest.raises(ValueError, match=r"GeneratorParams.indicators must be a boolean mask .* got 'J1'"):
+        GeneratorParams(indicators="J1")
+    with pytest.raises(ValueError, match=r"ArmParams.L2 must lie in \(0.0, inf\], got 0.0"):  # just outside
+        ArmParams(L2=0.0)
+    assert float(ArmParams(L2=1e-9).L2) == 1e-9  # just inside
+
+
+@pytest.mark.parametrize("call, why", [
+    (lambda: jaxik.run_batch("seed_like", 2, seed=-1, steps=5), "seed must lie in [0, 2**32), got -1"),
+    (lambda: jaxik.run_batch("seed_like", 2, seed=2**32, steps=5), "seed must lie in [0, 2**32), got 4294967296"),
+    (lambda: jaxik.run_batch("seed_like", 2, seed=1.0, steps=5), "seed must be an integer in [0, 2**32), got 1.0"),
+    (lambda: next(jaxik.iter_batch("seed_like", 2, seed=True, steps=5)), "seed must be an integer"),
+    (lambda: jaxik.run_batch("seed_like", 2**31, steps=5), "n_paths must be at most 2**31 - 1"),
+    (lambda: jaxik.sample_paths("seed_like", 0, [1, 2**32 + 1], 5, 0.01), "ids must lie in [0, 2**32), got 4294967297"),
+    (lambda: jaxik.sample_paths("seed_like", 0, [-1], 5, 0.01), "ids must lie in [0, 2**32), got -1"),
+    (lambda: jaxik.sample_paths("seed_like", 0, [1.5], 5, 0.01), "ids must hold integers in [0, 2**32), got dtype"),
+    (lambda: jaxik.paths.sample_family("seed_like", 2**32, [0]), "seed must lie in [0, 2**32)"),
+])
+def test_batch_entry_points_check_seed_and_ids(call, why):
+    with pytest.raises(ValueError) as e:
+        call()
+    assert why in str(e.value), str(e.value)
+
+
+def test_ids_just_inside_uint32_are_their_own_paths():
+    import jax
+
+    paths = jaxik.paths.sample_family("seed_like", 2**32 - 1, [2**32 - 1, 0])  # the largest seed and id
+    first = np.asarray(jax.tree.leaves(paths)[0])
+    assert first.shape[0] == 2 and not np.array_equal(first[0], first[1])
