@@ -13,7 +13,9 @@ from __future__ import annotations
 import math
 import os
 import re
+import tempfile
 import tomllib
+from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, example, given, settings
@@ -21,7 +23,8 @@ from hypothesis import strategies as st
 
 import jaxik
 from jaxik import SweepError
-from jaxik._folder import count_settings
+from jaxik import _runner as R
+from jaxik._folder import FolderError, count_settings
 from jaxik._sweep import RUN_KEYS, setting_keys
 
 # JAXIK_FUZZ_EXAMPLES=5000 searches deeper (by hand); the suite's default stays small.
@@ -234,6 +237,8 @@ def documents(draw):
 
 
 # ---------------------------------------------------------------- the property
+# A folder that is never created: preflight only looks at it (check_out needs a writable parent).
+_ROOT = Path(tempfile.gettempdir()).resolve() / "jaxik-fuzz-never-written"
 def check_outcome(parse):
     """``parse()`` returns a usable sweep or raises a one-line SweepError; nothing else."""
     try:
@@ -244,6 +249,15 @@ def check_outcome(parse):
         return None
     sw.build_settings()  # values that pass validation must not fail later (issue 10, item 7)
     sw.fingerprint()
+    # Everything jaxik.run_sweep checks before it creates the folder passes too, and the
+    # default folder of the sweep's name is one folder right under runs/ (item 1).
+    out = R.default_out(sw, _ROOT)
+    assert out.parent == _ROOT and out.name.startswith(sw.name) and "/" not in sw.name
+    try:
+        assert R.preflight(sw, out, max_rows=10**6) == out
+    except FolderError as e:  # too large: refused in one line, like a bad file
+        assert "\n" not in str(e) and str(e).startswith("the run is too large for --max-rows 1,000,000"), str(e)
+    assert not out.exists()
     return sw
 
 
