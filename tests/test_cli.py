@@ -122,3 +122,44 @@ def test_help_explains_every_option(cache):
     for opt in ("--out", "--trajectories", "--seed", "--dtype", "--force", "--resume", "--coordinator",
                 "--num-processes", "--process-id", "--device"):
         assert opt in p.stdout
+
+
+# In-process (no JAX start, no compile): each refusal happens before the folder or a kernel exists.
+@pytest.fixture(scope="module")
+def main():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("run_sweep_cli", ROOT / "run_sweep.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.main
+
+
+@pytest.mark.parametrize("args, why", [
+    (["--connect-timeout", "0"], "--connect-timeout 0: must lie in (0, 86400] seconds"),
+    (["--connect-timeout", "-5"], "--connect-timeout -5: must lie in (0, 86400] seconds"),
+    (["--connect-timeout", "86401"], "--connect-timeout 86401: must lie in (0, 86400] seconds"),
+    (["--seed", "4294967296"], "--seed 4294967296: must lie in [0, 2**32)"),
+    (["--seed", "-1"], "--seed -1: must lie in [0, 2**32)"),
+    (["--max-rows", "0"], "--max-rows 0: must be >= 1"),
+    (["--max-rows", "17"], "the run is too large for --max-rows 17: 18 rows (3 settings) × 300 steps"),
+    (["--trajectories", "0"], "--trajectories 0: must be >= 1"),
+    (["--out", "/proc/jaxik"], "--out /proc/jaxik: inside /proc"),
+    (["--out", "{sweep}"], "--out {sweep}: exists and is not a folder"),
+    (["--out", "{sweep}/x"], "--out {sweep}/x: {sweep} is a file, so nothing can be created under it"),
+    (["--resume", "{tmp}"], "--resume {tmp}: no .jaxik-run marker"),
+    (["--resume", "{tmp}/nothing"], "--resume {tmp}/nothing: no such folder"),
+    (["--force", "--resume", "{tmp}"], "--force and --resume exclude each other"),
+])
+def test_bad_options_exit_2_in_one_line_naming_the_flag(main, tmp_path, capsys, monkeypatch, args, why):
+    monkeypatch.setenv("JAXIK_CACHE", "off")
+    sweep = tmp_path / "tiny.toml"
+    sweep.write_text(SWEEP)
+    fill = lambda s: s.format(sweep=sweep, tmp=tmp_path)  # noqa: E731
+    (tmp_path / "user-file").write_text("x")  # tmp_path is not a jaxik folder
+    before = sorted(p.name for p in tmp_path.iterdir())
+    assert main([str(sweep), "--quiet", *map(fill, args)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"run_sweep.py: error: {fill(why)}"), err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
