@@ -143,7 +143,10 @@ def test_two_processes_equal_one_row_for_row(box):
     # Each process took its share of the 5 chunks: 0, 2, 4 and 1, 3.
     assert "3 of 5 pending chunk(s)" in results[0][1]
     assert "2 of 5 pending chunk(s)" in results[1][1]
-    assert sorted(p.name for p in (out / "parts").iterdir()) == [f"seed_like-{c:05d}.parquet" for c in range(N_CHUNKS)]
+    names = [f"seed_like-{c:05d}.parquet" for c in range(N_CHUNKS)]
+    assert sorted(p.name for p in (out / "parts").glob("*.parquet")) == names
+    # Each process recorded its own parts in the manifest (one entry file per part).
+    assert sorted(p.name for p in (out / "parts" / "manifest").iterdir()) == [f"{n}.json" for n in names]
     runs = pd.read_parquet(out / "runs.parquet")
     assert len(runs) == 72 and runs["row"].tolist() == list(range(72))
     pd.testing.assert_frame_equal(runs, box["runs"], check_exact=True)
