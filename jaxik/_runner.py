@@ -177,18 +177,19 @@ def merge(out: FsPath, sweep: Sweep) -> None:
 
 # The columns that the summary, the recording's overview and the choice of the worst
 # trajectories read: loading only these keeps the end of a large sweep small.
-SUMMARY_COLUMNS = ("family", "setting", "label", "trajectory", "jumps", "base_direction_changes")
+SUMMARY_COLUMNS = ("family", "setting", "label", "trajectory", "jumps", "base_direction_changes",
+                   "max_q7dot", *(f"max_qdot_q{i}" for i in range(1, 7)))
 
 
 def load_runs(out: FsPath) -> pd.DataFrame:
     """The columns of ``runs.parquet`` that the end of a run needs."""
     import pyarrow.parquet as pq
 
-    from ._stats import RATES, REALS
+    from ._stats import RATES, REALS, SPREADS
     from ._table import setting_columns
 
     names = set(pq.read_schema(out / "runs.parquet").names)
-    want = [*SUMMARY_COLUMNS, *setting_columns(), *RATES, *REALS]
+    want = [*SUMMARY_COLUMNS, *setting_columns(), *RATES, *REALS, *SPREADS]
     return pd.read_parquet(out / "runs.parquet", columns=[c for c in dict.fromkeys(want) if c in names])
 
 

@@ -349,7 +349,7 @@ def log_overview(rec: rr.RecordingStream, summary=None, runs=None) -> None:
         for i, name in enumerate(RATES.values()):
             if f"{name}_rate" not in summary:
                 continue
-            color = _JOINT_COLORS[i]
+            color = _JOINT_COLORS[i % len(_JOINT_COLORS)]
             series(_path("overview/rates", name), f"{name}_rate", f"{name} rate", color, 2.0)
             for bound in ("lo", "hi"):
                 if f"{name}_{bound}" in summary:

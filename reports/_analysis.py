@@ -15,14 +15,68 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from jaxik.stats import best_setting, matched_fixed, summarize, wilson
+from jaxik.stats import DRIVE_SLACK, LEVELS, best_setting, derived_columns, matched_fixed, summarize, wilson
 from jaxik.stats import representatives as reference_settings
 from jaxik.table import INDICATORS, JOINTS6, JOINTS7, setting_columns
 
 from ._load import methods
 RATE_NAMES = ("clean", "jump", "violation", "dead_end", "unreachable")
 RATE_TITLES = {"clean": "clean completion", "completed": "completion", "jump": "jump",
-               "violation": "limit violation", "dead_end": "dead end", "unreachable": "unreachable"}
+               "violation": "limit violation", "dead_end": "dead end", "unreachable": "unreachable",
+               "smooth": "smooth", "drivable": "drivable"}
+# The success levels, strictest first: the report leads with the strictest one
+# (docs/method.md, "Success levels"); only those the runs table has are shown.
+STRICT_FIRST = tuple(reversed(LEVELS))
+# Why a run misses the strictest level: the first level it fails and the reason, in the
+# order the levels are built (jaxik._metrics.finalize). One mode per run, so the shares
+# of the modes add up to the share of runs that are not drivable.
+FAILURE_MODES = ("dead end", "unreachable", "jump", "limit violation", "joint reversals",
+                 "program speed over its drive", "contour error over contour_tol")
+
+
+def levels(frame: pd.DataFrame) -> tuple[str, ...]:
+    """The success levels present in ``frame`` (``{level}_rate`` or a ``level`` column), strictest first."""
+    return tuple(lv for lv in STRICT_FIRST if f"{lv}_rate" in frame.columns or lv in frame.columns)
+
+
+def failure_mode(runs: pd.DataFrame) -> pd.Series:
+    """Per run: the first reason it misses the strictest level (one of :data:`FAILURE_MODES`),
+    or ``""`` for a drivable run."""
+    r = derived_columns(runs)
+    mode = np.full(len(r), "", dtype=object)
+    unset = np.ones(len(r), bool)
+
+    def mark(cond, name):
+        nonlocal unset
+        c = np.asarray(cond, bool) & unset
+        mode[c] = name
+        unset &= ~c
+
+    mark(r["stop_reason"].astype(str) == "dead end", "dead end")
+    mark(~r["completed"].astype(bool), "unreachable")
+    mark(r["has_jump"].astype(bool), "jump")
+    mark(r["has_violation"].astype(bool), "limit violation")
+    if "smooth" in r:
+        mark(~r["smooth"].astype(bool), "joint reversals")
+    if "drivable" in r:
+        slack = 1 + DRIVE_SLACK
+        over = np.zeros(len(r), bool)
+        for c in ("speed_ratio", "speed_ratio_q7"):
+            if c in r:
+                over |= r[c].to_numpy(float) > slack
+        mark(~r["drivable"].astype(bool) & over, "program speed over its drive")
+        mark(~r["drivable"].astype(bool), "contour error over contour_tol")
+    return pd.Series(mode, index=runs.index)
+
+
+def fmt_ci_short(lo: float, hi: float) -> str:
+    """A rate's interval in percent: ``[0–0.4]``, ``[49.1–55.3]``. The exact bounds 0 and
+    100 print bare; every other bound keeps one decimal, so the upper bound at k = 0
+    (0.38 % for n = 1000) never prints as 0."""
+    def one(x):
+        v = 100 * float(x)
+        return f"{v:.0f}" if v in (0.0, 100.0) else f"{v:.1f}"
+    return f"[{one(lo)}–{one(hi)}]"
 DEFAULT_ROBUST_LEVEL = 0.9
 
 
@@ -234,12 +288,20 @@ def chatter_findings(summ_f: pd.DataFrame, fam: str, top: int = 3) -> list[Findi
         return [Finding("chatter", fam,
                         f"The relay does not chatter: the median number of base direction changes is 0 in every "
                         f"relay setting (largest p95: {fmt_real(p95)}).", {"max_median": 0.0, "max_p95": p95})]
+    def switches(r):  # on/off chatter, which direction changes do not count (issue 12)
+        if "base_switch_rate_mean" not in r:
+            return ""
+        return (f", {fmt_real(r['base_switch_rate_mean'])} on/off switches per second on average, the worst joint "
+                f"reversing {fmt_real(r['reversal_rate_max_mean'])} times per second")
+
     items = [f"{r['label']} (median {fmt_real(r['base_direction_changes_median'])} direction changes per "
              f"trajectory, p95 {fmt_real(r['base_direction_changes_p95'])}, base moving "
-             f"{fmt_pct(r['base_moving_fraction_median'])} % of the time)" for _, r in ranked.head(top).iterrows()]
+             f"{fmt_pct(r['base_moving_fraction_median'])} % of the time{switches(r)})"
+             for _, r in ranked.head(top).iterrows()]
     low = ranked.iloc[-1]
     text = ("The relay chatters most (base direction changes, i.e. reversals of the vehicle) at " + _list(items, top)
-            + "." + (f" It chatters least at {low['label']} (median {fmt_real(low['base_direction_changes_median'])})."
+            + "." + (f" It changes direction least at {low['label']} (median "
+                     f"{fmt_real(low['base_direction_changes_median'])}{switches(low)})."
                      if len(ranked) > top else ""))
     return [Finding("chatter", fam, text, {
         "top_settings": [int(s) for s in ranked.head(top)["setting"]],
@@ -316,11 +378,63 @@ def failure_findings(runs, summ_f: pd.DataFrame, fam: str) -> list[Finding]:
     return out
 
 
+def level_findings(runs: pd.DataFrame, summ_f: pd.DataFrame, fam: str) -> list[Finding]:
+    """Per setting: every level's rate, strictest first, and the dominant failure mode
+    with its share of the setting's runs."""
+    lv = levels(summ_f)
+    if not lv:
+        return []
+    out = []
+    r_f = runs[runs["family"] == fam]
+    modes = failure_mode(r_f)
+    for _, row in summ_f.iterrows():
+        sel = (r_f["setting"] == row["setting"]).to_numpy()
+        m = modes[sel]
+        n = int(sel.sum())
+        counts = m[m != ""].value_counts()
+        rates = "; ".join(f"{lvl} {_rate_text(row, lvl)}" for lvl in lv)
+        text = f"{row['label']} (n = {n}): {rates}."
+        vals = {"setting": int(row["setting"]), "n": n, **{lvl: _rate_values(row, lvl) for lvl in lv}}
+        if len(counts):
+            order = sorted(counts.items(), key=lambda kv: (-kv[1], FAILURE_MODES.index(kv[0])))
+            top, k = order[0]
+            text += (f" The dominant failure is {top}: {k} of {n} runs ({fmt_pct(k / n)} %)"
+                     + ("; then " + ", ".join(f"{name} {fmt_pct(c / n)} %" for name, c in order[1:3]) if len(order) > 1 else "")
+                     + ".")
+            vals["dominant"] = {"mode": top, "runs": int(k), "share": k / n}
+            vals["modes"] = {name: int(c) for name, c in order}
+        out.append(Finding("levels", fam, text, vals))
+    return out
+
+
+def motion_findings(summ_f: pd.DataFrame, fam: str) -> list[Finding]:
+    """Reversals per second, peak program speed against the drive limit and base switches,
+    per setting: what the smooth and drivable levels judge."""
+    if "reversal_rate_max_mean" not in summ_f.columns:
+        return []
+    items = []
+    for _, r in summ_f.iterrows():
+        part = (f"{r['label']}: worst joint's reversals {fmt_real(r['reversal_rate_max_mean'])}/s on average "
+                f"(p95 {fmt_real(r['reversal_rate_max_p95'])}, max {fmt_real(r['reversal_rate_max_max'])})")
+        if "speed_ratio_p95" in r:
+            part += f", peak joint speed p95 {fmt_real(r['speed_ratio_p95'])}× its drive limit"
+        if r.get("method") != "fixed" and "base_switch_rate_mean" in r:
+            part += f", base switches {fmt_real(r['base_switch_rate_mean'])}/s on average"
+        items.append(part)
+    thr = ""
+    if "max_reversal_rate" in summ_f.columns and summ_f["max_reversal_rate"].nunique() == 1:
+        thr = f" (the smooth level allows {fmt_real(summ_f['max_reversal_rate'].iloc[0])}/s)"
+    return [Finding("motion", fam, "Joint reversals per second of path time" + thr + ": " + "; ".join(items) + ".",
+                    {"settings": [int(s) for s in summ_f["setting"]]})]
+
+
 def findings(runs: pd.DataFrame, summ: pd.DataFrame, robust_level: float = DEFAULT_ROBUST_LEVEL) -> list[Finding]:
-    """All findings of a sweep, family by family."""
+    """All findings of a sweep, family by family: the levels lead."""
     out = [overview(runs, summ)]
     for fam in dict.fromkeys(summ["family"]):
         s = summ[summ["family"] == fam]
+        out += level_findings(runs, s, fam)
+        out += motion_findings(s, fam)
         out += robust_findings(s, fam, robust_level)
         out += comparison_findings(runs, s, fam)
         out += chatter_findings(s, fam)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import time
 
 import pandas as pd
 
@@ -9,12 +11,22 @@ from . import _figures, _paper
 from ._analysis import (
     DEFAULT_ROBUST_LEVEL,
     RATE_NAMES,
+    RATE_TITLES,
     Finding,
+    failure_mode,
     findings as compute_findings,
+    fmt_ci_short,
+    fmt_pct,
     fmt_rate,
     fmt_real,
+    levels,
     summary_table,
 )
+
+try:  # the methods comparison (issue 9), when present: a section after the levels
+    from . import _compare
+except ImportError:
+    _compare = None
 from ._load import ReportError, check_runs, load_runs, runs_path
 from ._render import Doc, to_html, to_markdown
 
@@ -22,20 +34,68 @@ FIG_DIR = "figures"
 TABLE_RATES = {"clean": "clean %", "jump": "jump %", "violation": "violation %",
                "dead_end": "dead end %", "unreachable": "unreachable %"}
 TABLE_REALS = (("base_travel", "base travel (m)"), ("contour_max", "contour error (m)"))
+# Figures of a report are PNG files the report itself writes; anything else in figures/
+# is a stale figure of an earlier build and is removed.
+FIG_SUFFIX = ".png"
 STATS = ("median", "p95", "max")
 
 
-def table_rows(summ: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
-    """The summary table as strings: one row per (family, setting)."""
+def _ident(summ: pd.DataFrame, r) -> list[str]:
     many = summ["family"].nunique() > 1
-    header = (["family"] if many else []) + ["setting", "method and parameters", "n"]
-    header += [TABLE_RATES[k] + " [95 % CI]" for k in RATE_NAMES]
-    header += [f"{title} {s}" for _, title in TABLE_REALS for s in STATS]
+    return ([r["family"]] if many else []) + [str(int(r["setting"])), r["label"], str(int(r["n"]))]
+
+
+def _ident_header(summ: pd.DataFrame) -> list[str]:
+    return (["family"] if summ["family"].nunique() > 1 else []) + ["setting", "method and parameters", "n"]
+
+
+def _rate_cell(r, k) -> str:
+    return f"{fmt_pct(r[f'{k}_rate'])} {fmt_ci_short(r[f'{k}_lo'], r[f'{k}_hi'])}"
+
+
+def level_table(summ: pd.DataFrame, runs: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
+    """The levels, strictest first, with the dominant failure mode: one row per (family, setting)."""
+    lv = levels(summ)
+    header = _ident_header(summ) + [f"{RATE_TITLES.get(k, k)} % [95 % CI]" for k in lv] + ["dominant failure (share)"]
+    modes = failure_mode(runs)
     rows = []
     for _, r in summ.iterrows():
-        row = ([r["family"]] if many else []) + [str(int(r["setting"])), r["label"], str(int(r["n"]))]
-        row += [fmt_rate(r[f"{k}_rate"], r[f"{k}_lo"], r[f"{k}_hi"]) for k in RATE_NAMES]
-        row += [fmt_real(r[f"{col}_{s}"]) for col, _ in TABLE_REALS for s in STATS]
+        sel = ((runs["family"] == r["family"]) & (runs["setting"] == r["setting"])).to_numpy()
+        m = modes[sel]
+        counts = m[m != ""].value_counts()
+        dom = f"{counts.index[0]} ({fmt_pct(counts.iloc[0] / sel.sum())} %)" if len(counts) else "none"
+        rows.append(_ident(summ, r) + [_rate_cell(r, k) for k in lv] + [dom])
+    return header, rows
+
+
+def table_rows(summ: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
+    """The failure rates and base travel / contour error: one row per (family, setting)."""
+    header = _ident_header(summ) + [TABLE_RATES[k] + " [95 % CI]" for k in RATE_NAMES if k != "clean"]
+    header += [f"{title} {' / '.join(STATS)}" for _, title in TABLE_REALS]
+    rows = []
+    for _, r in summ.iterrows():
+        row = _ident(summ, r) + [_rate_cell(r, k) for k in RATE_NAMES if k != "clean"]
+        row += [" / ".join(fmt_real(r[f"{col}_{s}"]) for s in STATS) for col, _ in TABLE_REALS]
+        rows.append(row)
+    return header, rows
+
+
+def motion_table(summ: pd.DataFrame) -> tuple[list[str], list[list[str]]] | None:
+    """Reversals per second per joint (mean / p95 / max), the peak program speed against its
+    drive limit and the base switches per second; ``None`` for a table without them."""
+    if "reversal_rate_q1_mean" not in summ.columns:
+        return None
+    joints = [f"q{i}" for i in range(1, 7)]
+    header = _ident_header(summ) + [f"{j} reversals/s mean / p95 / max" for j in joints]
+    header += ["peak joint speed / limit p95 / max", "peak |q̇7| / v7_max max", "base switches/s mean / p95 / max"]
+    tri = lambda r, c: " / ".join(fmt_real(r[f"{c}_{s}"]) for s in ("mean", "p95", "max"))  # noqa: E731
+    rows = []
+    for _, r in summ.iterrows():
+        fixed = r.get("method") == "fixed"
+        row = _ident(summ, r) + [tri(r, f"reversal_rate_{j}") for j in joints]
+        row += [f"{fmt_real(r['speed_ratio_p95'])} / {fmt_real(r['speed_ratio_max'])}" if "speed_ratio_p95" in r else "–",
+                "–" if fixed or "speed_ratio_q7_max" not in r else fmt_real(r["speed_ratio_q7_max"]),
+                "–" if fixed or "base_switch_rate_mean" not in r else tri(r, "base_switch_rate")]
         rows.append(row)
     return header, rows
 
@@ -99,17 +159,41 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
     summ = summary_table(runs, summary)
     found = compute_findings(runs, summ, robust_level)
     notes: list[str] = []
+    cost: dict[str, float] = {}
+    clock = time.perf_counter()
 
-    heat, n1 = _figures.heatmaps(summ)
+    def lap(name):
+        nonlocal clock
+        now = time.perf_counter()
+        cost[name] = cost.get(name, 0.0) + now - clock
+        clock = now
+
+    lap("findings_s")
+    strictest = levels(summ)[0] if levels(summ) else "clean"
+    heat, n1 = _figures.heatmaps(summ, strictest) if strictest != "clean" else ([], [])
+    heat_clean, n1b = _figures.heatmaps(summ, "clean")
+    heat, n1 = heat + heat_clean, n1 + n1b
+    curves = _figures.level_curves(runs, summ)
     comp, n2 = _figures.fixed_vs_relay(summ)
     dist = _figures.distributions(runs)
     notes += n1 + n2
+    lap("figures_s")
+    try:
+        from ._paths import paths_section
+
+        path_fig, path_head, path_rows, n3 = paths_section(out_dir, runs)
+    except Exception as exc:  # noqa: BLE001 - a family that cannot be redrawn must not lose the report
+        path_fig, path_head, path_rows, n3 = None, [], [], [f"The paths could not be drawn ({type(exc).__name__}: {exc})."]
+    notes += n3
+    lap("paths_s")
 
     scenario = None
     if pair is None:
         # A sweep folder (meta.json, written by jaxik.run_sweep) or the paper family: the
-        # same rule whoever builds the report, so run_sweep and `python -m reports` agree.
-        auto = "paper" in set(runs["family"]) or (out_dir / "meta.json").is_file()
+        # same rule whoever builds the report, so run_sweep and `python -m reports` agree;
+        # a sweep run without the scenario records so in meta.json ("paper": false).
+        meta_paper = _meta(out_dir).get("paper")
+        auto = "paper" in set(runs["family"]) or ((out_dir / "meta.json").is_file() and meta_paper is not False)
         want = auto if simulate_paper is None else simulate_paper
         if want:
             try:
@@ -119,6 +203,7 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
                 pair, note = None, f"The seed's scenario could not be simulated ({type(exc).__name__}: {exc})."
             if note:
                 notes.append(note)
+    lap("paper_simulate_s")
     paper_figs = []
     if pair is not None:
         titles = {"fixed": "The seed's scenario, fixed base (cf. the seed's fig. 6)",
@@ -128,16 +213,25 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
             name = {"fixed": "Fixed base", "relay": "With the q7 generator"}[method]
             found.append(Finding("paper", None, _paper.describe(name, ev), {"method": method, **ev}))
             paper_figs.append(_figures.paper_figure(f"paper_{method}", titles[method], run))
+    lap("paper_figures_s")
 
     # ------------------------------------------------------------ the document
     doc = Doc()
     title = f"Robustness report — {out_dir.resolve().name}"
     doc.h(1, title)
-    doc.p(f"Source: {src.name} ({len(runs)} runs, one per trajectory and setting). A run is clean when it "
-          "completes the path with no jump (|Δq_i|/dt above the jump speed) and no joint at or beyond its "
-          "limit. Rates are fractions of a setting's trajectories with 95 % Wilson intervals; differences of "
-          "rates carry Newcombe's score interval. Base travel is Σ|Δq7|; the contour error is the largest "
-          "distance between the tool point drawn by rate-limited drives and the program path.")
+    doc.p(f"Source: {src.name} ({len(runs)} runs, one per trajectory and setting). Success is counted in four "
+          "levels, each the previous one and more (docs/method.md, \"Success levels\"): completed (no stop); "
+          "clean (completed, no jump |Δq_i|/dt above the jump speed and no joint at or beyond its limit); smooth "
+          "(clean, and every joint's velocity reversals per second of path time at most max_reversal_rate); "
+          "drivable (smooth, every program speed within its drive limit and the contour error under the "
+          "rate-limited drives within contour_tol). The strictest level leads. Rates are fractions of a "
+          "setting's n trajectories with 95 % Wilson intervals; differences of rates carry Newcombe's score "
+          "interval. Base travel is Σ|Δq7|; the contour error is the largest distance between the tool point "
+          "drawn by rate-limited drives and the program path, over the run until its stop.")
+    doc.h(2, "Success levels per method and setting (strictest first)")
+    header, rows = level_table(summ, runs)
+    doc.table(header, rows, left={header.index("method and parameters"), len(header) - 1}
+              | ({0} if "family" in header else set()))
     doc.h(2, "Findings")
     md_findings = findings_markdown(found)
     general = [f.text for f in found if f.family is None and f.topic != "paper"]
@@ -147,21 +241,45 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
         if len(fams) > 1:
             doc.h(3, fam)
         doc.ul(f.text for f in found if f.family == fam)
-    doc.h(2, "Summary per method and setting")
+    doc.h(2, "Levels against their thresholds")
+    if curves:
+        doc.figures(curves)
+    else:
+        doc.note("Not shown: the runs table lacks the per-run columns of the levels (smooth, drivable, "
+                 "reversal_rate_q*, max_qdot_q*).")
+    if _compare is not None and hasattr(_compare, "section"):
+        # Hook for the methods comparison (reports/_compare.py): it adds its own blocks.
+        _compare.section(doc, runs, summ)
+    doc.h(2, "Failures, base travel and contour error per setting")
     header, rows = table_rows(summ)
     doc.table(header, rows, left={header.index("method and parameters")} | ({0} if "family" in header else set()))
+    mt = motion_table(summ)
+    if mt is not None:
+        doc.h(2, "Joint reversals, joint speed and base switches per setting")
+        doc.table(mt[0], mt[1], left={mt[0].index("method and parameters")} | ({0} if "family" in mt[0] else set()))
+        doc.p("Reversals per second divide by each run's own path time (or its stop time, if earlier); the peak "
+              "joint speed is the largest max|q̇_i| / ω_i,max over joints 1..6 (a jump shows as a large ratio). "
+              "The fixed base never moves, so it has no base columns.")
     varied = {k: v for k, v in summ.attrs.get("varied", {}).items() if v}
     if varied:
         doc.p("Parameters varied: " + "; ".join(f"{f} {m}: {', '.join(v)}" for (f, m), v in varied.items())
-              + ". Every other setting column is constant within its method.")
-    doc.h(2, "Clean completion over the J_th × q̇7* grid")
+              + ". Every other setting column is constant within its method; the fixed base reads no generator "
+                "parameter, so none is shown for it.")
+    doc.h(2, f"{RATE_TITLES.get(strictest, strictest).capitalize()} and clean completion over the J_th × q̇7* grid")
     if heat:
         doc.figures(heat)
     doc.h(2, "Fixed base vs relay")
     if comp:
         doc.figures(comp)
-    doc.h(2, "Distributions of base travel and contour error")
+    doc.h(2, "Distributions per method")
     doc.figures(dist)
+    doc.h(2, "Paths")
+    if path_fig is not None:
+        doc.figures([path_fig])
+    if path_rows:
+        doc.table(path_head, path_rows, left={0})
+        doc.p("Measured on the first paths of each family with their sweep's seed; \"inside the fixed base's "
+              "reach\" means the IK at q7 = 0 has a solution there (docs/method.md, \"Workspace, measured\").")
     doc.h(2, "The seed's scenario (figs. 6 and 8)")
     if paper_figs:
         doc.ul(f.text for f in found if f.topic == "paper")
@@ -173,19 +291,32 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
         doc.note(n)
 
     # ------------------------------------------------------------ writing
-    figs = heat + comp + dist + paper_figs
+    figs = heat + curves + comp + dist + ([path_fig] if path_fig is not None else []) + paper_figs
     fig_dir = out_dir / FIG_DIR
     fig_dir.mkdir(exist_ok=True)
     fig_paths = []
     for f in figs:
-        p = fig_dir / f"{f.name}.png"
+        p = fig_dir / f"{f.name}{FIG_SUFFIX}"
         p.write_bytes(f.png)
         fig_paths.append(p)
+    written = {p.name for p in fig_paths}
+    for p in fig_dir.iterdir():  # no stale figure of an earlier build stays
+        if p.is_file() and p.name not in written:
+            p.unlink()
     md_path, html_path = out_dir / "report.md", out_dir / "report.html"
     md_path.write_text(to_markdown(doc, FIG_DIR), encoding="utf-8")
     html_path.write_text(to_html(doc, title), encoding="utf-8")
+    lap("write_s")
     return {
         "html": html_path, "md": md_path, "figures": fig_paths, "summary": summ,
         "findings": [f.as_dict() for f in found], "findings_md": md_findings, "notes": notes,
-        "paper": scenario,
+        "paper": scenario, "cost": cost,
     }
+
+
+def _meta(out_dir) -> dict:
+    try:
+        data = json.loads((out_dir / "meta.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}

@@ -14,11 +14,14 @@ from matplotlib.figure import Figure
 from jaxik.stats import wilson
 from jaxik.table import column_label
 
-from ._analysis import RATE_NAMES, RATE_TITLES, fmt_param, matched_fixed, reference_settings
+from jaxik.stats import DRIVE_SLACK, derived_columns
+
+from ._analysis import (RATE_NAMES, RATE_TITLES, STRICT_FIRST, best_setting, fmt_ci_short, fmt_param, levels,
+                        matched_fixed, reference_settings)
 
 MAX_FACETS = 6
 DPI = 110
-COLORS = {"fixed": "#c0392b", "relay": "#2471a3"}
+COLORS = {"fixed": "#c0392b", "relay": "#2471a3", "oracle": "#27ae60", "gradient": "#8e44ad"}
 
 
 @dataclass
@@ -41,15 +44,18 @@ def _slug(s: str) -> str:
 
 
 # ---------------------------------------------------------------- J_th × q7_dot heatmaps
-def heatmaps(summ: pd.DataFrame) -> tuple[list[FigureOut], list[str]]:
-    """Clean-completion rate over the J_th × q̇7 grid, per family (relay settings)."""
+def heatmaps(summ: pd.DataFrame, level: str = "clean") -> tuple[list[FigureOut], list[str]]:
+    """A level's rate (default: clean completion) over the J_th × q̇7 grid, per family (relay settings)."""
     figs, notes = [], []
+    title = RATE_TITLES.get(level, level)
     for fam in dict.fromkeys(summ["family"]):
         rows = summ[(summ["family"] == fam) & (summ["method"] == "relay")]
         if len(rows) == 0:
             continue
         js, vs = np.unique(rows["J_th"].to_numpy(float)), np.unique(rows["q7_dot"].to_numpy(float))
         if len(js) < 2 or len(vs) < 2:
+            if level != "clean":
+                continue
             notes.append(f"{fam}: no J_th × q7_dot grid in the relay settings ({len(js)} value(s) of J_th, "
                          f"{len(vs)} of q7_dot), so no heatmap.")
             continue
@@ -57,7 +63,8 @@ def heatmaps(summ: pd.DataFrame) -> tuple[list[FigureOut], list[str]]:
         combos = list(rows.groupby(others, sort=True).groups) if others else [()]
         pooled = len(combos) > MAX_FACETS
         if pooled:
-            notes.append(f"{fam}: the heatmap pools {len(combos)} combinations of {', '.join(others)} per cell.")
+            if level == "clean":
+                notes.append(f"{fam}: the heatmap pools {len(combos)} combinations of {', '.join(others)} per cell.")
             facets = [("pooled over " + ", ".join(others), rows)]
         elif others:
             facets = []
@@ -83,10 +90,10 @@ def heatmaps(summ: pd.DataFrame) -> tuple[list[FigureOut], list[str]]:
                     if len(cell) == 0:
                         continue
                     n = int(cell["n"].sum())
-                    c = int(np.round(cell["clean_rate"] * cell["n"]).sum())
+                    c = int(np.round(cell[f"{level}_rate"] * cell["n"]).sum())
                     lo, hi = (float(x) for x in wilson(c, n))
                     grid[i, k] = c / n
-                    text[i, k] = f"{100 * c / n:.0f}%\n[{100 * lo:.0f}–{100 * hi:.0f}]"
+                    text[i, k] = f"{100 * c / n:.1f}%\n{fmt_ci_short(lo, hi)}\nn={n}"
             im = ax.imshow(grid, origin="lower", cmap="viridis", vmin=0, vmax=1, aspect="auto")
             for (i, k), s in text.items():
                 ax.text(k, i, s, ha="center", va="center", fontsize=7,
@@ -98,11 +105,13 @@ def heatmaps(summ: pd.DataFrame) -> tuple[list[FigureOut], list[str]]:
             ax.set_title(title, fontsize=9)
         for ax in axes[len(facets):]:
             ax.set_visible(False)
-        fig.colorbar(im, ax=axes[: len(facets)].tolist(), label="clean-completion rate", shrink=0.9)
-        fig.suptitle(f"Relay clean-completion rate over J_th × q̇7* — {fam}", fontsize=10)
-        figs.append(FigureOut(f"heatmap_{_slug(fam)}", f"Clean completion over J_th × q̇7* ({fam})",
-                              "Each cell: clean-completion rate with its 95 % Wilson interval (percent).", _png(fig)))
-    if not figs and not notes:
+        fig.colorbar(im, ax=axes[: len(facets)].tolist(), label=f"{title} rate", shrink=0.9)
+        fig.suptitle(f"Relay {title} rate over J_th × q̇7* — {fam}", fontsize=10)
+        stem = f"heatmap_{_slug(fam)}" if level == "clean" else f"heatmap_{level}_{_slug(fam)}"
+        figs.append(FigureOut(stem, f"{title.capitalize()} over J_th × q̇7* ({fam})",
+                              f"Each cell: {title} rate, its 95 % Wilson interval (percent) and its denominator n.",
+                              _png(fig)))
+    if not figs and not notes and level == "clean":
         notes.append("The sweep has no relay settings, so no J_th × q7_dot heatmap.")
     return figs, notes
 
@@ -129,16 +138,17 @@ def fixed_vs_relay(summ: pd.DataFrame) -> tuple[list[FigureOut], list[str]]:
         return [], notes
     fig = Figure(figsize=(10, 2.8 * len(panels)), layout="constrained")
     axes = np.atleast_1d(fig.subplots(len(panels), 1, squeeze=False)).ravel()
-    x = np.arange(len(RATE_NAMES))
+    names = [*reversed(levels(summ)), *(k for k in RATE_NAMES if k != "clean")] or list(RATE_NAMES)
+    x = np.arange(len(names))
     for ax, (fam, series) in zip(axes, panels):
         w = 0.8 / len(series)
         for i, (name, r, color) in enumerate(series):
-            p = np.array([r[f"{k}_rate"] for k in RATE_NAMES], float)
-            lo = np.array([r[f"{k}_lo"] for k in RATE_NAMES], float)
-            hi = np.array([r[f"{k}_hi"] for k in RATE_NAMES], float)
+            p = np.array([r[f"{k}_rate"] for k in names], float)
+            lo = np.array([r[f"{k}_lo"] for k in names], float)
+            hi = np.array([r[f"{k}_hi"] for k in names], float)
             ax.bar(x + (i - (len(series) - 1) / 2) * w, p, w, yerr=np.clip(np.vstack([p - lo, hi - p]), 0, None), capsize=3,
                    color=color, label=f"{name}: {r['label']} (n={int(r['n'])})")
-        ax.set_xticks(x, [RATE_TITLES[k] for k in RATE_NAMES])
+        ax.set_xticks(x, [RATE_TITLES[k] for k in names], fontsize=8)
         ax.set_ylim(0, 1.05)
         ax.set_ylabel("rate")
         ax.set_title(fam, fontsize=9)
@@ -150,37 +160,114 @@ def fixed_vs_relay(summ: pd.DataFrame) -> tuple[list[FigureOut], list[str]]:
 
 
 # ---------------------------------------------------------------- distributions
+DIST_METRICS = (("base_travel", "base travel Σ|Δq7| (m)"), ("contour_max", "max contour error (m)"),
+                ("reversal_rate_max", "worst joint's reversals per second"))
+
+
 def distributions(runs: pd.DataFrame) -> list[FigureOut]:
-    fig = Figure(figsize=(9, 3.2), layout="constrained")
-    ax_b, ax_c = fig.subplots(1, 2)
+    """Histograms of base travel, contour error and reversal rate, one row of panels per
+    (family, method), each normalised to its own runs (densities), so methods with
+    different numbers of settings compare like for like. Each panel names its runs'
+    median stop time: a method that stops earlier is measured over a shorter prefix."""
+    runs = derived_columns(runs)
+    metrics = [(c, t) for c, t in DIST_METRICS if c in runs.columns]
     groups = list(runs.groupby(["family", "method"], sort=True))
     many = runs["family"].nunique() > 1
-    moving = runs[runs["method"] != "fixed"]
-    if len(moving):
-        bins = np.linspace(0, max(float(moving["base_travel"].max()), 1e-6), 31)
-        for (fam, method), g in groups:
-            if method != "fixed":
-                ax_b.hist(g["base_travel"], bins=bins, histtype="step", linewidth=1.4,
-                          label=f"{fam} {method}" if many else method)
-        ax_b.legend(fontsize=7)
-    else:
-        ax_b.text(0.5, 0.5, "no runs with a moving base", ha="center", va="center", transform=ax_b.transAxes)
-    ax_b.set_xlabel("base travel Σ|Δq7| (m)")
-    ax_b.set_ylabel("runs")
-    ax_b.set_title("Base travel (the fixed base never moves)", fontsize=9)
-    top = max(float(runs["contour_max"].max()), 1e-6)
-    bins = np.linspace(0, top, 31)
-    for (fam, method), g in groups:
-        ax_c.hist(g["contour_max"], bins=bins, histtype="step", linewidth=1.4,
-                  color=COLORS.get(method) if not many else None,
-                  label=f"{fam} {method}" if many else method)
-    ax_c.set_yscale("log")
-    ax_c.set_ylim(bottom=0.7)
-    ax_c.set_xlabel("max contour error |FK(q_act) − r*| (m)")
-    ax_c.set_title("Contour error under rate-limited drives", fontsize=9)
-    ax_c.legend(fontsize=7)
-    return [FigureOut("distributions", "Distributions of base travel and contour error",
-                      "Histograms over all runs of each method (all settings pooled).", _png(fig))]
+    fig = Figure(figsize=(3.2 * len(metrics), 1.9 * len(groups) + 0.8), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(len(groups), len(metrics), squeeze=False))
+    bins = {}
+    for c, _ in metrics:
+        x = runs[c].to_numpy(float)
+        top = float(np.nanpercentile(x, 99.5)) if x.size else 1.0
+        bins[c] = np.linspace(0, max(top, 1e-6), 31)
+    for row, ((fam, method), g) in zip(axes, groups):
+        stop = float(np.median(g["stop_time"])) if "stop_time" in g else float("nan")
+        for ax, (c, title) in zip(row, metrics):
+            x = np.clip(g[c].to_numpy(float), 0, bins[c][-1])
+            w = np.full(x.size, 1.0 / max(x.size, 1))
+            ax.hist(x, bins=bins[c], weights=w, color=COLORS.get(method, "#555555"), alpha=0.85)
+            ax.set_ylim(0, 1)
+            ax.grid(axis="y", alpha=0.3)
+            ax.tick_params(labelsize=7)
+            if ax is row[0]:
+                ax.set_ylabel(f"{fam + ' ' if many else ''}{method}\nshare of runs", fontsize=8)
+            ax.set_title(f"{title}\n{method}: n={x.size}, median stop {stop:.2f} s", fontsize=7)
+    fig.suptitle("Distributions per method (each panel sums to 1; the last bin holds the top 0.5 %)", fontsize=9)
+    return [FigureOut("distributions", "Distributions of base travel, contour error and reversal rate",
+                      "One row per method, all its settings pooled; bars are shares of that method's runs. "
+                      "The contour error and the rates cover each run until its stop or its path's end: compare "
+                      "the median stop times before comparing the methods.", _png(fig))]
+
+
+# ---------------------------------------------------------------- a level against its threshold
+def _curve_rows(summ_f: pd.DataFrame) -> list[pd.Series]:
+    """The settings drawn in the level curves: the representative relay settings, the
+    matched fixed base, and the best setting of every other method."""
+    rows = [r for _, r in reference_settings(summ_f)]
+    if rows:
+        f = matched_fixed(summ_f, rows[0])
+        if f is not None:
+            rows.insert(0, f)
+    for method in dict.fromkeys(summ_f["method"]):
+        if method != "relay" and not any(r["method"] == method for r in rows):
+            rows.append(best_setting(summ_f[summ_f["method"] == method]))
+    return rows
+
+
+def level_curves(runs: pd.DataFrame, summ: pd.DataFrame) -> list[FigureOut]:
+    """Smooth rate against max_reversal_rate; drivable rate against the speed slack and
+    against contour_tol; recomputed from each run's columns (reversal_rate_q*,
+    max_qdot_q*, max_q7dot, contour_max), the other thresholds at the run's own values."""
+    need = {"smooth", "drivable", "reversal_rate_q1", "max_qdot_q1", "max_q7dot", "contour_max",
+            "max_reversal_rate", "contour_tol"}
+    if not need <= set(runs.columns):
+        return []
+    runs = derived_columns(runs)
+    figs = []
+    for fam in dict.fromkeys(summ["family"]):
+        rows = _curve_rows(summ[summ["family"] == fam])
+        if not rows:
+            continue
+        fig = Figure(figsize=(10, 3.0), layout="constrained")
+        axes = fig.subplots(1, 3)
+        rev = np.geomspace(0.1, 200, 81)
+        slack = np.linspace(0, 3, 61)
+        tol = np.geomspace(1e-4, 0.2, 61)
+        shades = ["#2471a3", "#76b7e5", "#1b4f72"]
+        for i, r in enumerate(rows):
+            g = runs[(runs["family"] == fam) & (runs["setting"] == r["setting"])]
+            n = len(g)
+            clean = g["clean"].to_numpy(bool)
+            rr = g["reversal_rate_max"].to_numpy(float)
+            th = g["max_reversal_rate"].to_numpy(float)
+            smooth = clean & (rr <= th)
+            sp = np.maximum(g["speed_ratio"].to_numpy(float), g["speed_ratio_q7"].to_numpy(float))
+            cmax, ctol = g["contour_max"].to_numpy(float), g["contour_tol"].to_numpy(float)
+            color = COLORS["fixed"] if r["method"] == "fixed" else (
+                shades[i % 3] if r["method"] == "relay" else COLORS.get(r["method"], "#555555"))
+            label = f"{r['label']} (n={n})"
+            axes[0].plot(rev, [(clean & (rr <= x)).mean() for x in rev], color=color, label=label)
+            axes[1].plot(slack, [(smooth & (sp <= 1 + x) & (cmax <= ctol)).mean() for x in slack], color=color)
+            axes[2].plot(tol, [(smooth & (sp <= 1 + DRIVE_SLACK) & (cmax <= x)).mean() for x in tol], color=color)
+        d_rev = float(runs["max_reversal_rate"].iloc[0])
+        d_tol = float(runs["contour_tol"].iloc[0])
+        for ax, x0, xl, title in ((axes[0], d_rev, "max_reversal_rate (1/s)", "smooth"),
+                                  (axes[1], DRIVE_SLACK, "speed slack: program ≤ (1 + slack) × drive limit", "drivable"),
+                                  (axes[2], d_tol, "contour_tol (m)", "drivable")):
+            ax.axvline(x0, color="k", linestyle="--", linewidth=0.8)
+            ax.set_xlabel(xl, fontsize=8)
+            ax.set_ylabel(f"{title} rate", fontsize=8)
+            ax.set_ylim(0, 1.02)
+            ax.grid(alpha=0.3)
+            ax.tick_params(labelsize=7)
+        axes[0].set_xscale("log")
+        axes[2].set_xscale("log")
+        axes[0].legend(fontsize=6, loc="lower right")
+        fig.suptitle(f"Levels against their thresholds — {fam} (dashed: the sweep's value)", fontsize=9)
+        figs.append(FigureOut(f"level_curves_{_slug(fam)}", f"Levels against their thresholds ({fam})",
+                              "The rate of runs that reach the level if its threshold were x, the other thresholds "
+                              "kept at the run's own; each curve over the same n trajectories.", _png(fig)))
+    return figs
 
 
 # ---------------------------------------------------------------- the seed's scenario

@@ -71,7 +71,31 @@ def events(run) -> dict:
         "jumps": jumps, "violations": violations,
         "base_travel": float(m["base_travel"]), "max_abs_q7": float(m["max_abs_q7"]),
         "contour_max": float(m["contour_max"]),
+        **_motion(m),
     }
+
+
+def _motion(m: dict) -> dict:
+    """The levels and what they judge, from ``Run.summary()`` (absent keys: an older Run)."""
+    out = {}
+    for k in ("smooth", "drivable"):
+        if k in m:
+            out[k] = bool(m[k])
+    if "reversal_rate" in m and "reversals" in m:
+        rate = np.asarray(m["reversal_rate"], float)
+        i = int(np.argmax(rate))
+        out["reversal_rate_max"] = float(rate[i])
+        out["reversal_rate_min"] = float(rate.min())
+        out["reversal_joint"] = JOINTS6[i]
+        out["reversals_joint"] = int(np.asarray(m["reversals"])[i])
+    if "max_qdot" in m:
+        qd = np.asarray(m["max_qdot"], float)
+        i = int(np.argmax(qd))
+        out["peak_qdot"], out["peak_qdot_joint"] = float(qd[i]), JOINTS6[i]
+    if "base_switches" in m:
+        out["base_switches"] = int(m["base_switches"])
+        out["base_switch_rate"] = float(m.get("base_switch_rate", float("nan")))
+    return out
 
 
 def describe(name: str, ev: dict, limit: int = 8) -> str:
@@ -99,6 +123,17 @@ def describe(name: str, ev: dict, limit: int = 8) -> str:
         text += "; every joint within its limits"
     text += (f"; base travel {fmt_real(ev['base_travel'])} m (max |q7| {fmt_real(ev['max_abs_q7'])} m), "
              f"max contour error {fmt_real(ev['contour_max'])} m.")
+    if "smooth" in ev and "reversal_rate_max" in ev:
+        lvl = "drivable" if ev.get("drivable") else "smooth" if ev["smooth"] else "clean" if ev["clean"] else \
+            "completed" if ev["completed"] else "stopped"
+        text += (f" Level reached: {lvl}. Joints reverse {fmt_real(ev['reversal_rate_min'])}–"
+                 f"{fmt_real(ev['reversal_rate_max'])} times per second ({ev['reversal_joint']}: "
+                 f"{ev['reversals_joint']} reversals)")
+        if "peak_qdot" in ev:
+            text += f"; peak program speed {fmt_real(ev['peak_qdot'])} rad/s ({ev['peak_qdot_joint']})"
+        if ev.get("base_switches"):
+            text += f"; the base switches {ev['base_switches']} times ({fmt_real(ev['base_switch_rate'])}/s)"
+        text += "."
     return text
 
 

@@ -1,0 +1,124 @@
+"""The report's "paths" section (issue 12 item 2): a few paths of each family drawn in
+the x–z plane, and each family's workspace measured on a sample of its paths (the
+quantities of docs/method.md, "Workspace, measured").
+
+The paths are regenerated from the sweep's own family parameters (``sweep.toml`` in the
+folder, else the family's defaults by name) and seed, so path ``i`` here is row ``i``'s.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+# Paths drawn per family and paths measured per family, each sampled at POINTS times
+# over the sweep's duration (a fixed sample: the same numbers every build). The paths are
+# the sweep's own, sampled coarser than its dt: drawing and measuring them costs well
+# under a second, where sampling at the sweep's 3001 steps cost seconds.
+DRAWN = 8
+MEASURED = 64
+POINTS = 301
+
+
+def _families(out_dir: Path, names) -> dict:
+    """The sweep's family objects by name (from the folder's ``sweep.toml``, else by name)."""
+    import jaxik
+
+    fams = {}
+    src = out_dir / "sweep.toml"
+    if src.is_file():
+        try:
+            fams = {f.name: f for f in jaxik.load_sweep(src).families}
+        except Exception:  # noqa: BLE001 - a folder's old sweep file must not lose the report
+            fams = {}
+    for n in names:
+        if n not in fams:
+            try:
+                fams[n] = jaxik.paths.family_from_name(n)
+            except ValueError:
+                pass
+    return fams
+
+
+def _run_facts(out_dir: Path, runs: pd.DataFrame) -> dict:
+    meta = {}
+    try:
+        meta = json.loads((out_dir / "meta.json").read_text())
+    except (OSError, ValueError):
+        pass
+    seed = int(runs["seed"].iloc[0]) if "seed" in runs.columns else int(meta.get("seed", 0))
+    dt = float(meta.get("dt", 0.01))
+    steps = int(meta.get("steps", 3001))
+    speed = float(runs["tool_speed"].iloc[0]) if "tool_speed" in runs.columns else 0.3
+    return {"seed": seed, "dt": dt, "steps": steps, "speed": speed}
+
+
+def _sample(fam, seed: int, ids, dt: float, speed: float):
+    """``jaxik.sample_paths`` of ``ids`` at POINTS steps, in one jitted call: the family's
+    start redraw (IK on 32 candidates) compiles once instead of dispatching op by op
+    (measured 3.1 s against 4.9 s of CPU, cold)."""
+    import jax
+
+    import jaxik
+
+    keys = jaxik.paths.path_keys(seed, np.asarray(ids))
+    speeds = np.full(len(ids), speed, np.float32)
+    return jax.jit(lambda k: jaxik.paths.sample(jax.vmap(lambda kk: fam.sample(kk, np.float32))(k), POINTS, dt,
+                                                speeds))(keys)
+
+
+def paths_section(out_dir: Path, runs: pd.DataFrame):
+    """``(figure or None, table header, table rows, notes)`` of the paths section."""
+    import jaxik
+    from jaxik.testing import ik as np_ik
+
+    from ._figures import FigureOut, _png
+
+    names = list(dict.fromkeys(runs["family"]))
+    fams = _families(out_dir, names)
+    facts = _run_facts(out_dir, runs)
+    notes = [f"{n}: family unknown to this jaxik, so no paths drawn." for n in names if n not in fams]
+    names = [n for n in names if n in fams]
+    if not names:
+        return None, [], [], notes
+    arm = jaxik.Settings().arm
+    lengths = tuple(float(x) for x in (arm.L1, arm.L2, arm.L3, arm.L4))
+    duration = (facts["steps"] - 1) * facts["dt"]
+    fig = Figure(figsize=(4.2 * len(names), 3.4), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(names), squeeze=False)).ravel()
+    header = ["family", "paths measured", "length (m) p5 / p50 / p95", "path time (s) p50", "y (m) min / max",
+              "share inside the fixed base's reach, mean"]
+    rows = []
+    for ax, name in zip(axes, names):
+        n_traj = int(runs.loc[runs["family"] == name, "trajectory"].max()) + 1 if "trajectory" in runs else MEASURED
+        ids = np.arange(min(MEASURED, max(n_traj, 1)))
+        tr = _sample(fams[name], facts["seed"], ids, duration / (POINTS - 1), facts["speed"])
+        r, s = np.asarray(tr.r, float), np.asarray(tr.s, float)
+        t = np.asarray(tr.t, float)
+        for i in range(min(DRAWN, len(ids))):
+            ax.plot(r[i, :, 0], r[i, :, 2], linewidth=1.0, label=f"#{int(ids[i])}" if i < 4 else None)
+            ax.plot(r[i, 0, 0], r[i, 0, 2], "o", color="k", markersize=2.5)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x (m)", fontsize=8)
+        ax.set_ylabel("z (m)", fontsize=8)
+        ax.set_title(f"{name}: paths #0–#{min(DRAWN, len(ids)) - 1} (dot: start)", fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
+        length = s[:, -1]
+        ptime = np.array([t[i, np.argmax(s[i] >= s[i, -1] - 1e-9)] for i in range(len(ids))])
+        # The share of each path's time inside the reach, up to its path time (not the hold after).
+        comp = lambda x: tuple(np.asarray(x, float)[..., i] for i in range(3))  # noqa: E731
+        _, ok = np_ik(comp(tr.r), comp(tr.a), comp(tr.b), 0.0, *lengths)
+        moving = t <= ptime[:, None]
+        reach = (ok & moving).sum(axis=1) / moving.sum(axis=1)
+        p5, p50, p95 = np.percentile(length, [5, 50, 95])
+        rows.append([name, str(len(ids)), f"{p5:.2f} / {p50:.2f} / {p95:.2f}", f"{np.median(ptime):.1f}",
+                     f"{r[:, :, 1].min():.2f} / {r[:, :, 1].max():.2f}", f"{100 * reach.mean():.0f} %"])
+    fig.suptitle("Sample paths in the x–z plane (the base moves along x)", fontsize=9)
+    out = FigureOut("paths", "Sample paths", f"The first {DRAWN} paths of each family, as the sweep drew them "
+                    f"(seed {facts['seed']}, tool speed {facts['speed']:g} m/s).", _png(fig))
+    return out, header, rows, notes
