@@ -64,9 +64,15 @@ def main(argv=None) -> int:
     except dist.DistributedError as e:
         return fail(e)
     bar = None if args.quiet else R.progress_bar(sweep, group)
+
+    def stage(text):  # no silence after the bar reaches 100 %: say which output is being written
+        if bar is not None:
+            bar.close()
+            print(f"writing {text} ...", file=sys.stderr, flush=True)
+
     try:
         res = jaxik.run_sweep(sweep, out, resume=bool(args.resume), force=args.force, recording=not args.no_recording,
-                              report=not args.no_report, progress=bar, group=group)
+                              report=not args.no_report, progress=bar, group=group, stage=stage)
     except (R.RunError, dist.DistributedError) as e:
         return fail(e)
     except KeyboardInterrupt:

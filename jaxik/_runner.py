@@ -93,6 +93,61 @@ def write_meta(out: FsPath, sweep: Sweep, extra: dict) -> dict:
     return meta
 
 
+# ---------------------------------------------------------------- how a run ran (meta.json)
+class _CompileClock:
+    """Seconds JAX spent tracing, lowering and compiling (its ``/jax/core/compile/*``
+    duration events), summed from the first :func:`compile_seconds` call on; one
+    listener per process."""
+
+    total = 0.0
+    installed = False
+
+    @classmethod
+    def install(cls) -> None:
+        if not cls.installed:
+            import jax
+
+            def listen(event, duration, **_):
+                if event.startswith("/jax/core/compile/"):
+                    cls.total += duration
+
+            jax.monitoring.register_event_duration_secs_listener(listen)
+            cls.installed = True
+
+
+def compile_seconds() -> float:
+    """JAX compile time of this process so far (s), from the first call on."""
+    _CompileClock.install()
+    return _CompileClock.total
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory (MB; ``ru_maxrss`` is in KiB on Linux)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def git_dirty() -> bool | None:
+    """Does the package's checkout have uncommitted changes to tracked files (``None``: not a checkout)?"""
+    try:
+        res = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=FsPath(__file__).parent,
+                             capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return bool(res.stdout.strip()) if res.returncode == 0 else None
+
+
+def output_sizes(out: FsPath) -> dict:
+    """Bytes of each output file (figures summed) of a finished run."""
+    names = ("runs.parquet", "summary.csv", "summary.parquet", "report.md", "report.html", "recording.rrd")
+    sizes = {n: (out / n).stat().st_size for n in names if (out / n).is_file()}
+    figs = out / "figures"
+    if figs.is_dir():
+        sizes["figures"] = sum(p.stat().st_size for p in figs.iterdir() if p.is_file())
+    return sizes
+
+
 def environment() -> dict:
     import jax
 
@@ -318,7 +373,7 @@ class SweepResult:
 
 def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, overrides: dict | None = None,
               recording: bool = True, report: bool = True, paper: bool = True, progress=None,
-              group=None) -> SweepResult:
+              group=None, stage=None) -> SweepResult:
     """Run a sweep into an output folder: parts, ``runs.parquet``, summary, report,
     recording and ``meta.json`` (what ``run_sweep.py`` does).
 
@@ -333,6 +388,8 @@ def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, ove
         progress: called as ``progress(trajectory_steps_done, total)`` after each chunk.
         group: a multi-process :class:`jaxik._distributed.Group` (from
             ``jaxik._distributed.start``); default: this process alone.
+        stage: called as ``stage(text)`` before each output is written (process 0), so
+            a caller can show what the run is doing after the last chunk.
 
     Returns a :class:`SweepResult`. Raises :class:`jaxik.sweeps.SweepError` (bad sweep),
     :class:`RunError` (bad folder) or ``jaxik._distributed.DistributedError``.
@@ -357,7 +414,7 @@ def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, ove
     group = dist.start() if own_group else group
     try:
         return _run(sweep, out, group, resume=resume, force=force, recording=recording, report=report,
-                    paper=paper, progress=progress)
+                    paper=paper, progress=progress, stage=stage)
     except BaseException as e:
         group.abort(str(e) if not isinstance(e, KeyboardInterrupt) else "interrupted")
         raise
@@ -366,10 +423,13 @@ def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, ove
             group.close()
 
 
-def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, paper, progress) -> SweepResult:
+def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, paper, progress,
+         stage=None) -> SweepResult:
     import datetime as _dt
 
     t_start = time.perf_counter()
+    started_at = _dt.datetime.now().isoformat(timespec="seconds")
+    compile0 = compile_seconds()
     all_tasks = tasks(sweep)
 
     def prepare():  # process 0 only, once every process has shown the same sweep
@@ -388,29 +448,57 @@ def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, 
             progress(done[0], total)
 
     stats = compute(out, sweep, todo, progress=step)
+    stats["compile_s"] = compile_seconds() - compile0  # the kernels' compile, inside compute_s
     group.done()
     result = SweepResult(out=out, sweep=sweep, process_id=group.process_id, stats=stats)
     if group.process_id != 0:
         return result
     group.wait_all(timeout_s=None)
 
+    cost: dict[str, float] = {}
+    clock = [time.perf_counter()]
+
+    def begin(text):  # what the run does now, for the caller's progress line
+        if stage is not None:
+            stage(text)
+
+    def lap(name):
+        now = time.perf_counter()
+        cost[name] = now - clock[0]
+        clock[0] = now
+
+    begin("merging parts into runs.parquet")
     merge(out, sweep)
     runs = load_runs(out)
+    lap("runs_parquet_s")
+    begin("summary")
     summary = summarize_runs(out, runs)  # computed once, passed on
+    lap("summary_s")
     rep = None
     if report:
         import reports
 
         # The same call as `python -m reports DIR` (the folder has meta.json: the seed's
-        # scenario is re-simulated), given the summary computed above.
+        # scenario is re-simulated unless meta.json says "paper": false), given the summary.
+        write_meta(out, sweep, {"paper": bool(paper)})
+        begin("report and figures")
         rep = reports.build_report(out, summary=summary, simulate_paper=None if paper else False)
+        lap("report_s")
     if recording:
+        begin("recording")
         scenario = None
         if paper:
             scenario = (rep or {}).get("paper") or paper_scenario(summary, dt=sweep.dt, dtype=sweep.dtype)
         record(out, sweep, runs, summary, rep.get("findings_md") if rep else None, paper_runs=scenario)
+        lap("recording_s")
     wall = time.perf_counter() - t_start
-    write_meta(out, sweep, {**environment(), "wall_s": wall, **stats, "rows": len(runs),
+    # Each output's cost (issue 11 item 3): seconds per stage, the report's own breakdown
+    # (its figures, paths and the seed's scenario, which the recording reuses) and sizes.
+    outputs = {**cost, "report_parts_s": (rep or {}).get("cost", {}), "bytes": output_sizes(out)}
+    write_meta(out, sweep, {**environment(), "wall_s": wall, **stats, "rows": len(runs), "paper": bool(paper),
+                            "started_at": started_at, "command": list(sys.argv), "git_dirty": git_dirty(),
+                            "total_compile_s": compile_seconds() - compile0, "peak_rss_mb": peak_rss_mb(),
+                            "outputs": outputs,
                             "completed_at": _dt.datetime.now().isoformat(timespec="seconds")})
     result.runs, result.summary, result.report, result.wall_s = runs, summary, rep, wall
     return result
@@ -483,25 +571,48 @@ def use_compile_cache(cache: str | None) -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
-def summary_text(result: SweepResult) -> str:
-    """The terminal table of a finished run and the list of files written."""
-    sweep, summary, stats = result.sweep, result.summary, result.stats
-    cols = []
-    for r in summary.itertuples():
-        cols.append((
-            r.family, str(r.setting), str(getattr(r, "label", "")), r.method,
-            f"{r.J_th:g}", f"{r.q7_dot:g}",
-            f"{r.clean_rate:6.1%} [{r.clean_lo:.1%}, {r.clean_hi:.1%}]",
-            f"{r.jump_rate:6.1%}", f"{r.violation_rate:6.1%}", f"{r.base_travel_median:.2f}",
-        ))
-    head = ("family", "set", "label", "method", "J_th", "q7_dot", "clean completion [95% CI]", "jump", "violation",
-            "base travel (m, median)")
+def _ci(r, name: str) -> str:
+    """``52.2% [49.1, 55.3]`` from a summary row; the upper bound at k = 0 keeps its decimal."""
+    return f"{getattr(r, name + '_rate'):6.1%} [{getattr(r, name + '_lo'):.1%}, {getattr(r, name + '_hi'):.1%}]"
+
+
+def _table(head, cols) -> list[str]:
     widths = [max(len(h), *(len(c[i]) for c in cols)) for i, h in enumerate(head)]
-    line = lambda row: "  ".join(v.ljust(w) for v, w in zip(row, widths))  # noqa: E731
-    lines = ["", line(head), "  ".join("-" * w for w in widths), *map(line, cols)]
+    line = lambda row: "  ".join(v.ljust(w) for v, w in zip(row, widths)).rstrip()  # noqa: E731
+    return [line(head), "  ".join("-" * w for w in widths), *map(line, cols)]
+
+
+def summary_text(result: SweepResult) -> str:
+    """The terminal tables of a finished run (the success levels, strictest first, with
+    their 95 % Wilson intervals over n; then joint reversals, peak joint speed against
+    its limit and base switches) and the list of files and folders written. The fixed
+    base reads no generator parameter: its J_th and q7_dot print as "-"."""
+    from ._metrics import LEVELS
+
+    sweep, summary, stats = result.sweep, result.summary, result.stats
+    lv = [k for k in reversed(LEVELS) if f"{k}_rate" in summary]
+    rows1, rows2 = [], []
+    for r in summary.itertuples():
+        fixed = r.method == "fixed"
+        ident = (r.family, str(r.setting), str(getattr(r, "label", "")), r.method,
+                 "-" if fixed else f"{r.J_th:g}", "-" if fixed else f"{r.q7_dot:g}", str(r.n))
+        rows1.append((*ident, *(_ci(r, k) for k in lv), f"{r.jump_rate:6.1%}", f"{r.violation_rate:6.1%}"))
+        g = lambda c, f="{:.3g}": f.format(getattr(r, c)) if hasattr(r, c) else "-"  # noqa: E731
+        rows2.append((r.family, str(r.setting), str(getattr(r, "label", "")),
+                      f"{g('reversal_rate_max_mean')} / {g('reversal_rate_max_p95')} / {g('reversal_rate_max_max')}",
+                      f"{g('speed_ratio_p95')} / {g('speed_ratio_max')}",
+                      "-" if fixed else f"{g('base_switch_rate_mean')} / {g('base_switch_rate_max')}",
+                      "-" if fixed else f"{r.base_travel_median:.2f}"))
+    head1 = ("family", "set", "label", "method", "J_th", "q7_dot", "n", *(f"{k} [95% CI]" for k in lv), "jump",
+             "violation")
+    head2 = ("family", "set", "label", "worst joint reversals/s mean / p95 / max", "peak speed/limit p95 / max",
+             "base switches/s mean / max", "base travel (m, median)")
+    lines = ["", *_table(head1, rows1), "", *_table(head2, rows2)]
     nf = len(sweep.families)
     rate = f"; {stats['steps_per_s'] / 1e6:.2f} M trajectory-steps/s" if stats.get("steps_per_s") else ""
+    folders = [result.out / d for d in ("figures", PARTS) if (result.out / d).is_dir()]
     lines += ["", f"{len(result.runs)} rows ({sweep.trajectories} trajectories x {len(sweep.settings)} settings x "
               f"{nf} famil{'y' if nf == 1 else 'ies'}), {sweep.steps} steps each, in {result.wall_s:.1f} s{rate}",
-              f"written to {result.out}/:", *(f"  {p}" for p in result.files)]
+              f"written to {result.out}/:", *(f"  {p}" for p in result.files),
+              *(f"  {p}/ ({sum(1 for _ in p.iterdir())} files)" for p in folders)]
     return "\n".join(lines)

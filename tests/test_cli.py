@@ -77,11 +77,49 @@ def test_outputs_and_numbers(finished):
     assert meta["seed"] == 2 and meta["dtype"] == "float32" and meta["rows"] == 18
     assert meta["versions"]["jax"] and meta["backend"] == "cpu" and meta["wall_s"] > 0
     assert (out / "sweep.toml").read_text() == sweep.read_text()
-    # The terminal table: one line per setting, with the clean rate of setting 0.
+    # The terminal tables: the levels (one line per setting, strictest first, with n),
+    # then the motion statistics; the fixed base shows no generator parameters.
     lines = [l for l in p.stdout.splitlines() if l.startswith("seed_like")]
-    assert len(lines) == 3
-    assert f"{summary.clean_rate[0]:6.1%}" in lines[0]
+    assert len(lines) == 6
+    head = next(l for l in p.stdout.splitlines() if l.startswith("family"))
+    assert head.index("drivable") < head.index("smooth") < head.index("clean") < head.index("completed")
+    for k in ("drivable", "smooth", "clean", "completed"):
+        lo, hi = summary[f"{k}_lo"][0], summary[f"{k}_hi"][0]
+        assert f"{summary[f'{k}_rate'][0]:6.1%} [{lo:.1%}, {hi:.1%}]" in lines[0]
+    assert lines[0].split()[4:7] == ["-", "-", "6"]  # fixed base: J_th, q7_dot, n
+    assert lines[1].split()[3:6] == ["relay", "0.85", "0.3"]
     assert "recording.rrd" in p.stdout
+    assert f"{out}/figures/" in p.stdout and f"{out}/parts/" in p.stdout
+
+
+def test_meta_records_how_the_run_ran(finished):
+    _, out, _ = finished
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["started_at"] <= meta["completed_at"]
+    assert meta["command"][1:3] == [str(out.parent / "tiny.toml"), "--out"]
+    assert meta["git_dirty"] in (True, False, None)
+    assert 0 < meta["compile_s"] <= meta["compute_s"] and meta["total_compile_s"] >= meta["compile_s"]
+    assert 100 < meta["peak_rss_mb"] < 10_000
+    cost = meta["outputs"]
+    stages = ("runs_parquet_s", "summary_s", "report_s", "recording_s")
+    assert all(cost[k] > 0 for k in stages) and sum(cost[k] for k in stages) < meta["wall_s"]
+    assert sum(cost["report_parts_s"].values()) <= cost["report_s"]
+    assert cost["bytes"]["runs.parquet"] == (out / "runs.parquet").stat().st_size
+    assert cost["bytes"]["figures"] == sum(f.stat().st_size for f in (out / "figures").iterdir())
+
+
+def test_report_from_the_folder_is_the_runs_report(finished):
+    """`python -m reports DIR` writes the same report.md as the run did, and clears stale figures."""
+    from reports.__main__ import main
+
+    _, out, _ = finished
+    before = (out / "report.md").read_text()
+    figures = sorted(p.name for p in (out / "figures").iterdir())
+    assert "## The seed's scenario" in before and "figures/paper_relay.png" in before
+    (out / "figures" / "stale.png").write_bytes(b"old")
+    assert main([str(out), "-q"]) == 0
+    assert (out / "report.md").read_text() == before
+    assert sorted(p.name for p in (out / "figures").iterdir()) == figures
 
 
 def test_recording_holds_the_runs(finished):

@@ -110,7 +110,15 @@ def rate_text(k: int, n: int) -> str:
     return f"{100 * k / n:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]"
 
 
-RATE_COLS = {"clean %": "clean", "jump %": "has_jump", "violation %": "has_violation",
+def cell_text(k: int, n: int) -> str:
+    """A table cell: the rate and its interval; the exact bounds 0 and 100 print bare."""
+    lo, hi = wilson95(k, n) if 0 < k < n else ((0.0, wilson95(k, n)[1]) if k == 0 else (wilson95(k, n)[0], 1.0))
+    b = lambda v: "0" if v == 0 else "100" if v == 1 else f"{100 * v:.1f}"  # noqa: E731
+    return f"{100 * k / n:.1f} [{b(lo)}–{b(hi)}]"
+
+
+RATE_COLS = {"drivable %": "drivable", "smooth %": "smooth", "clean completion %": "clean",
+             "completion %": "completed", "jump %": "has_jump", "violation %": "has_violation",
              "dead end %": "dead_end", "unreachable %": "unreachable"}
 
 
@@ -120,26 +128,28 @@ def expected_rows(runs: pd.DataFrame) -> dict[int, dict[str, str]]:
         n = len(g)
         row = {"n": str(n)}
         for head, col in RATE_COLS.items():
-            row[f"{head} [95 % CI]"] = rate_text(int(g[col].sum()), n)
+            row[f"{head} [95 % CI]"] = cell_text(int(g[col].sum()), n)
         for col, title in (("base_travel", "base travel (m)"), ("contour_max", "contour error (m)")):
             x = g[col].astype(float)
-            for stat, v in (("median", x.median()), ("p95", x.quantile(0.95)), ("max", x.max())):
-                row[f"{title} {stat}"] = f"{v:.4g}"
+            row[f"{title} median / p95 / max"] = " / ".join(f"{v:.4g}" for v in (x.median(), x.quantile(0.95), x.max()))
         out[int(s)] = row
     return out
 
 
 def md_table(md: str) -> tuple[list[str], list[list[str]]]:
+    """The per-setting tables of a report (levels, failures, motion), joined by setting."""
     lines = md.splitlines()
-    start = next(i for i, line in enumerate(lines) if line.startswith("| setting |"))
     split = lambda line: [c.strip() for c in line.strip().strip("|").split(" | ")]  # noqa: E731
-    header = split(lines[start])
-    rows = []
-    for line in lines[start + 2:]:
-        if not line.startswith("|"):
-            break
-        rows.append(split(line))
-    return header, rows
+    merged: dict[str, dict[str, str]] = {}
+    for start in (i for i, line in enumerate(lines) if line.startswith("| setting |")):
+        header = split(lines[start])
+        for line in lines[start + 2:]:
+            if not line.startswith("|"):
+                break
+            cells = dict(zip(header, split(line)))
+            merged.setdefault(cells["setting"], {}).update(cells)
+    header = list(dict.fromkeys(k for c in merged.values() for k in c))
+    return header, [[c.get(h, "") for h in header] for c in merged.values()]
 
 
 def check_table(md: str, runs: pd.DataFrame):
@@ -253,7 +263,8 @@ def test_several_families_and_no_grid(runs, tmp_path):
     md = out["md"].read_text()
     assert "| family | setting |" in md
     assert any("other: no J_th × q7_dot grid" in n for n in out["notes"])
-    assert [p.name for p in out["figures"] if p.name.startswith("heatmap")] == ["heatmap_planar.png"]
+    assert sorted(p.name for p in out["figures"] if p.name.startswith("heatmap")) == [
+        "heatmap_drivable_planar.png", "heatmap_planar.png"]
     assert "## other" in out["findings_md"] and "## planar" in out["findings_md"]
     over = out["findings"][0]["text"]
     assert "planar: 8 trajectories × 5 settings (1 fixed, 4 relay)" in over
