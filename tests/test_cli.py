@@ -86,7 +86,7 @@ def test_outputs_and_numbers(finished):
     for k in ("drivable", "smooth", "clean", "completed"):
         lo, hi = summary[f"{k}_lo"][0], summary[f"{k}_hi"][0]
         assert f"{summary[f'{k}_rate'][0]:6.1%} [{lo:.1%}, {hi:.1%}]" in lines[0]
-    assert lines[0].split()[4:7] == ["-", "-", "6"]  # fixed base: J_th, q7_dot, n
+    assert lines[0].split()[5:8] == ["-", "-", "6"]  # fixed base ("fixed base" label): J_th, q7_dot, n
     assert lines[1].split()[3:6] == ["relay", "0.85", "0.3"]
     assert "recording.rrd" in p.stdout
     assert f"{out}/figures/" in p.stdout and f"{out}/parts/" in p.stdout
