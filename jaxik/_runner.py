@@ -456,6 +456,7 @@ def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, 
     group.wait_all(timeout_s=None)
 
     cost: dict[str, float] = {}
+    peaks: dict[str, float] = {"compute": peak_rss_mb()}
     clock = [time.perf_counter()]
 
     def begin(text):  # what the run does now, for the caller's progress line
@@ -465,13 +466,14 @@ def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, 
     def lap(name):
         now = time.perf_counter()
         cost[name] = now - clock[0]
+        peaks[name.removesuffix("_s")] = peak_rss_mb()  # the process's peak so far: which stage raised it
         clock[0] = now
 
-    begin("merging parts into runs.parquet")
+    begin("runs.parquet (merging the parts)")
     merge(out, sweep)
     runs = load_runs(out)
     lap("runs_parquet_s")
-    begin("summary")
+    begin("summary.csv, summary.parquet")
     summary = summarize_runs(out, runs)  # computed once, passed on
     lap("summary_s")
     rep = None
@@ -481,11 +483,11 @@ def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, 
         # The same call as `python -m reports DIR` (the folder has meta.json: the seed's
         # scenario is re-simulated unless meta.json says "paper": false), given the summary.
         write_meta(out, sweep, {"paper": bool(paper)})
-        begin("report and figures")
+        begin("report.html, report.md and figures/")
         rep = reports.build_report(out, summary=summary, simulate_paper=None if paper else False)
         lap("report_s")
     if recording:
-        begin("recording")
+        begin("recording.rrd")
         scenario = None
         if paper:
             scenario = (rep or {}).get("paper") or paper_scenario(summary, dt=sweep.dt, dtype=sweep.dtype)
@@ -494,7 +496,8 @@ def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, 
     wall = time.perf_counter() - t_start
     # Each output's cost (issue 11 item 3): seconds per stage, the report's own breakdown
     # (its figures, paths and the seed's scenario, which the recording reuses) and sizes.
-    outputs = {**cost, "report_parts_s": (rep or {}).get("cost", {}), "bytes": output_sizes(out)}
+    outputs = {**cost, "report_parts_s": (rep or {}).get("cost", {}), "bytes": output_sizes(out),
+               "peak_rss_mb_after": peaks}
     write_meta(out, sweep, {**environment(), "wall_s": wall, **stats, "rows": len(runs), "paper": bool(paper),
                             "started_at": started_at, "command": list(sys.argv), "git_dirty": git_dirty(),
                             "total_compile_s": compile_seconds() - compile0, "peak_rss_mb": peak_rss_mb(),

@@ -255,6 +255,14 @@ def comparison_findings(runs, summ_f: pd.DataFrame, fam: str) -> list[Finding]:
             text += " The interval of the difference excludes 0 for " + ", ".join(RATE_TITLES[k] for k in sig) + "."
         else:
             text += " No difference is significant at 95 %."
+        if "stop_time" in runs.columns:  # like for like: say when the two are measured over different times
+            t_r = float(_counts(runs, fam, r["setting"])["stop_time"].median())
+            t_f = float(_counts(runs, fam, f["setting"])["stop_time"].median())
+            vals["stop_time_median"] = {"relay": t_r, "fixed": t_f}
+            if not np.isclose(t_r, t_f, rtol=0.05):
+                text += (f" The runs stop at different times (median {t_r:.2f} s with the relay, {t_f:.2f} s with the "
+                         "fixed base, same trajectories): the contour error and the per-second rates cover each "
+                         "run only until its stop.")
         out.append(Finding("comparison", fam, text, vals))
     # Every relay setting against its own fixed baseline: how many are clearly better?
     better, worse, total = [], [], 0

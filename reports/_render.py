@@ -10,8 +10,9 @@ CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1200px;margin:2em auto;
 padding:0 1em;color:#222;line-height:1.45}
 h1{font-size:1.6em}h2{border-bottom:1px solid #ddd;padding-bottom:.2em;margin-top:1.6em}
-table{border-collapse:collapse;font-size:.82em;display:block;overflow-x:auto}
-th,td{border:1px solid #ccc;padding:.25em .5em;text-align:right;white-space:nowrap}
+table{border-collapse:collapse;font-size:.8em;width:100%}
+th,td{border:1px solid #ccc;padding:.25em .4em;text-align:right}
+th{white-space:normal;vertical-align:bottom}td{white-space:normal}
 th{background:#f3f3f3}td.l,th.l{text-align:left}
 figure{margin:1em 0}figure img{max-width:100%}figcaption{font-size:.85em;color:#555}
 .pair{display:flex;flex-wrap:wrap;gap:1em}.pair figure{flex:1 1 480px}

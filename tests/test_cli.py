@@ -106,6 +106,8 @@ def test_meta_records_how_the_run_ran(finished):
     assert sum(cost["report_parts_s"].values()) <= cost["report_s"]
     assert cost["bytes"]["runs.parquet"] == (out / "runs.parquet").stat().st_size
     assert cost["bytes"]["figures"] == sum(f.stat().st_size for f in (out / "figures").iterdir())
+    peaks = list(cost["peak_rss_mb_after"].values())  # a running peak: never decreasing, ends at the run's
+    assert peaks == sorted(peaks) and peaks[-1] <= meta["peak_rss_mb"]
 
 
 def test_report_from_the_folder_is_the_runs_report(finished):
