@@ -256,7 +256,11 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
     mt = motion_table(summ)
     if mt is not None:
         doc.h(2, "Joint reversals, joint speed and base switches per setting")
-        doc.table(mt[0], mt[1], left={mt[0].index("method and parameters")} | ({0} if "family" in mt[0] else set()))
+        # Two tables of at most 10 columns each, so that neither needs a horizontal scroll.
+        k = len(_ident_header(summ))
+        left = {mt[0].index("method and parameters")} | ({0} if "family" in mt[0] else set())
+        for cols in (list(range(k + 6)), list(range(k)) + list(range(k + 6, len(mt[0])))):
+            doc.table([mt[0][i] for i in cols], [[r[i] for i in cols] for r in mt[1]], left=left)
         doc.p("Reversals per second divide by each run's own path time (or its stop time, if earlier); the peak "
               "joint speed is the largest max|q̇_i| / ω_i,max over joints 1..6 (a jump shows as a large ratio). "
               "The fixed base never moves, so it has no base columns.")
