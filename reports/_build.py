@@ -158,6 +158,12 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
 
     summ = summary_table(runs, summary)
     found = compute_findings(runs, summ, robust_level)
+    # Hook for the methods comparison (issue 9, reports/_compare.py, p9's interface: compare,
+    # has_oracle, findings, section); merged with p9's filtering of the oracle's rows.
+    versus = {}
+    if _compare is not None and hasattr(_compare, "has_oracle"):
+        versus = _compare.compare(runs) if _compare.has_oracle(runs) else {}
+        found += [Finding("regret", fam, text, values) for fam, text, values in _compare.findings(runs, versus)]
     notes: list[str] = []
     cost: dict[str, float] = {}
     clock = time.perf_counter()
@@ -247,9 +253,8 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
     else:
         doc.note("Not shown: the runs table lacks the per-run columns of the levels (smooth, drivable, "
                  "reversal_rate_q*, max_qdot_q*).")
-    if _compare is not None and hasattr(_compare, "section"):
-        # Hook for the methods comparison (reports/_compare.py): it adds its own blocks.
-        _compare.section(doc, runs, summ)
+    if versus:  # the methods comparison (reports/_compare.py, issue 9) after the levels
+        _compare.section(doc, versus)
     doc.h(2, "Failures, base travel and contour error per setting")
     header, rows = table_rows(summ)
     doc.table(header, rows, left={header.index("method and parameters")} | ({0} if "family" in header else set()))
