@@ -85,76 +85,6 @@ def _patch_exact_math():
     fm.atan2, fm.arccos, fm.arcsin = jnp.arctan2, jnp.arccos, jnp.arcsin
 
 
-def _patch_ori_asin():
-    """Experiment: the orientation error of ``_metrics.update`` with ``_fastmath.arcsin``
-    (XLA's CPU ``asin`` is a scalar library call); stands for a one-line patch there."""
-    import types
-
-    import jax.numpy as jnp
-
-    import jaxik._metrics as M
-    from jaxik import _fastmath as fm
-
-    class FastAsin(types.ModuleType):
-        def __getattr__(self, name):
-            return getattr(jnp, name)
-
-    proxy = FastAsin("jnp_fast_asin")
-    proxy.arcsin = fm.arcsin
-    M.jnp = proxy
-
-
-def _pair_metrics_skip_probes(paths, settings, steps, dt, unroll):
-    """Prototype of ``jaxik._batch._pair_metrics`` that skips the J± probes of a step
-    when no row of the (per-device) batch needs them (``generator.needs_side_probes``):
-    the step is split at the batch level into probe_here → ``lax.cond(any(need), J±)``
-    → decide + metrics. Metrics are bitwise those of the engine (J± never reach them)."""
-    import jax
-    import jax.numpy as jnp
-
-    from jaxik import _generator as G
-    from jaxik import _metrics as M
-    from jaxik import _step
-    from jaxik._params import cast_floats
-    from jaxik._paths import arc_length_at, evaluate
-
-    dtype = paths.orientation.a0.dtype
-    settings = cast_floats(settings, dtype)
-    dt = jnp.asarray(dt, dtype)
-    batch = paths.orientation.angle.shape[0]
-    carry0 = jax.vmap(lambda _: _step.init(dtype))(jnp.arange(batch))
-
-    def stage1(carry, path, st, t):
-        s = arc_length_at(path, t, st.tool_speed)
-        pose = evaluate(path, s)
-        here = G.probe_here(carry.gen, pose, st.arm, st.gen)
-        return s, pose, here, G.needs_side_probes(carry.gen, here, st.gen)
-
-    def stage3(carry, st, s, pose, here, jp, jm, k, t):
-        gen_state, out = G.decide(carry.gen, here, jp, jm, st.gen, dt)
-        m_state, _ = M.update(carry.metrics, out, pose.r, pose.a, s, k, t, st.gen.J_th,
-                              st.arm, st.drive, st.metric, dt)
-        return _step.Carry(gen=gen_state, metrics=m_state)
-
-    def body(carry, k):
-        t = k.astype(dtype) * dt
-        s, pose, here, need = jax.vmap(stage1, in_axes=(0, 0, 0, None))(carry, paths, settings, t)
-        inf = jnp.full((batch,), jnp.inf, dtype)
-        jp, jm = jax.lax.cond(
-            jnp.any(need),
-            lambda: jax.vmap(G.side_probes)(carry.gen, pose, settings.arm, settings.gen),
-            lambda: (inf, inf),
-        )
-        carry = jax.vmap(stage3, in_axes=(0, 0, 0, 0, 0, 0, 0, None, None))(
-            carry, settings, s, pose, here, jp, jm, k, t)
-        return carry, None
-
-    carry, _ = jax.lax.scan(body, carry0, jnp.arange(steps, dtype=jnp.int32), unroll=unroll)
-    t_end = jnp.asarray(steps - 1, dtype) * dt
-    s_end = jax.vmap(lambda p, v: arc_length_at(p, t_end, v))(paths, settings.tool_speed)
-    return jax.vmap(lambda c, se: _step.finish(c, se, t_end, dt))(carry, s_end)
-
-
 def _pair_metrics_batch_minor(paths, settings, steps, dt, unroll):
     """Prototype of ``jaxik._batch._pair_metrics`` with the batch axis *last* in the
     carry and the settings (``vmap(..., in_axes=-1, out_axes=-1)``): a per-joint leaf is
@@ -201,19 +131,9 @@ def _patch_batch_minor():
     Bt._chunk_runner.cache_clear()
 
 
-def _patch_skip_probes():
-    """Experiment: the batch kernel with ``_pair_metrics_skip_probes`` (run_batch and
-    batch_metrics both go through ``_batch._pair_metrics``)."""
-    import jax
-
-    import jaxik._batch as Bt
-
-    Bt._pair_metrics = _pair_metrics_skip_probes
-    Bt._pair_metrics_jit = jax.jit(_pair_metrics_skip_probes, static_argnums=(2, 3, 4))
-    Bt._chunk_runner.cache_clear()
-
-
-PATCHES = {"skip_probes": _patch_skip_probes, "batch_minor": _patch_batch_minor, "ori_asin": _patch_ori_asin, "fast_trig": _patch_fast_trig,
+# skip_probes and ori_asin landed in jaxik (_batch._pair_run, _metrics.update): measure them
+# with --baseline against a checkout from before (benchmarks/README.md).
+PATCHES = {"batch_minor": _patch_batch_minor, "fast_trig": _patch_fast_trig,
            "exact_math": _patch_exact_math}
 
 
@@ -635,11 +555,8 @@ def run_config(cfg, timeout):
 def plan(args):
     B, T, Tn, Tl = args.batch, args.steps, args.numpy_steps, args.layout_steps
     f32 = dict(dtype="float32", B=B, T=T)
-    exp = ["skip_probes", "ori_asin"]
     main = [
         dict(name="run_batch f32, 2 host devices", kind="run_batch", devices=2, **f32),
-        dict(name="run_batch f32, 2 host devices + skip_probes", kind="run_batch", devices=2, patches=["skip_probes"], **f32),
-        dict(name="run_batch f32, 2 host devices + skip_probes + ori_asin", kind="run_batch", devices=2, patches=exp, **f32),
         dict(name="engine f32", kind="engine", **f32),
         dict(name="engine f64", kind="engine", dtype="float64", B=B, T=T),
         dict(name="numpy reference f64", kind="numpy", dtype="float64", B=B, T=Tn),
@@ -666,7 +583,7 @@ def plan(args):
                                 layout="scan_vmap", unroll=u, shard=True, devices=2, **lt))
         layouts.append(dict(name=f"engine f32 (same T){tag}", kind="engine", **lt))
         if not lp:
-            for p in (["fast_trig"], ["skip_probes"], ["ori_asin"], exp):
+            for p in (["fast_trig"],):
                 layouts.append(dict(name="engine f32 + " + " + ".join(p), kind="engine", **dict(lt, patches=p)))
         for b in (1024, 16384):  # tile per device: rows per chunk / 2
             layouts.append(dict(name=f"run_batch f32, 2 host devices, chunk {b}", kind="run_batch", devices=2,
@@ -786,10 +703,10 @@ def main(argv=None):
     ap.add_argument("--ik-poses", type=int, default=1 << 20, help="poses for the IK-alone runs")
     ap.add_argument("--prim-elements", type=int, default=10**7, help="elements for the primitive timings")
     ap.add_argument("--profile-steps", type=int, default=50, help="steps of the profiled run")
-    ap.add_argument("--profile-patches", default=";skip_probes,ori_asin",
-                    help="';'-separated patch sets (each ','-separated) to profile, e.g. ';skip_probes,ori_asin'")
+    ap.add_argument("--profile-patches", default="",
+                    help="';'-separated patch sets (each ','-separated) to profile, e.g. ';fast_trig'")
     ap.add_argument("--layout-patches", default="",
-                    help="','-separated experimental patches applied to every layout run (e.g. skip_probes)")
+                    help="','-separated experimental patches applied to every layout run (e.g. fast_trig)")
     ap.add_argument("--baseline", metavar="ROOT",
                     help="also run every row against the jaxik of this checkout (e.g. /work/main), side by side")
     ap.add_argument("--device", choices=("cpu", "gpu"), default="cpu",

@@ -12,7 +12,7 @@ names importable from ``jaxik`` are kept for older callers and may move.
 from . import methods, paths, stats, sweeps, table
 from ._batch import BatchPlan, batch_metrics, iter_batch, run_batch, sample_paths, stack_settings, use_host_devices
 from ._families import Orientation, Paper, SeedLike, Spline, Workspace
-from ._batch import sample_family
+from ._batch import row_steps, sample_family
 from ._generator import STOP_REASONS, GeneratorOutput, GeneratorState, Pose
 from ._gradient import GradientParams, simulate_gradient
 from ._oracle import BLOCKING, OracleParams, OracleResult, oracle

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 from jax.sharding import NamedSharding, PartitionSpec as P
+from jaxtyping import Array, Int
 
 from . import _methods, _step
 from ._families import FAMILIES, family_from_name, path_keys
@@ -36,6 +37,10 @@ from ._trajectory import Trajectory
 
 DEFAULT_CHUNK = 4096
 DEFAULT_UNROLL = 1
+# Rows per device in one kernel call, whatever the chunk size and the device count: the
+# one compiled shape that makes rows reproducible (see run_chunk). 256 rows = 32 AVX2
+# float32 vectors; benchmarks/README.md measures the throughput against larger tiles.
+TILE = 256
 
 
 # ---------------------------------------------------------------- devices
@@ -117,9 +122,26 @@ def _settings_frame(settings) -> pd.DataFrame:
 
 
 # ---------------------------------------------------------------- kernel
-def _pair_run(paths: Path, settings: Settings, steps: int, dt, unroll: int) -> tuple[Metrics, dict]:
+def last_step(path: Path, speed, steps: int, dt, hold) -> Int[Array, ""]:
+    """The index of a row's last step: ``t_end = min((steps-1)·dt, L/v + hold)``, as
+    ``floor(·/dt)`` (``hold = inf``: every row runs all ``steps``). One definition, used by
+    the kernel and by :func:`row_steps` (docs/method.md, "Duration")."""
+    dtype = path.orientation.a0.dtype
+    dt = jnp.asarray(dt, dtype)
+    k = jnp.floor((path.total_length / jnp.asarray(speed, dtype) + jnp.asarray(hold, dtype)) / dt)
+    # Compared in floating point, cast only when below steps - 1 (inf and huge values never
+    # reach the int32 cast).
+    return jnp.where(k >= steps - 1, steps - 1, jnp.maximum(k, 0).astype(jnp.int32)).astype(jnp.int32)
+
+
+def _pair_run(paths: Path, settings: Settings, steps: int, dt, unroll: int, hold=jnp.inf) -> tuple[Metrics, dict]:
     """Metrics (and the method's extra metrics) of row i = path i under setting i
-    (batched pytrees, leading axis B); one method for every row."""
+    (batched pytrees, leading axis B); one method for every row.
+
+    Row i runs steps ``0..k_end_i`` (:func:`last_step`); past its end a row is inactive
+    (its carry is frozen: nothing is emitted or counted) and the loop ends when every
+    row of the batch has ended. Rows never interact, so neither the early end nor the
+    skipped J± probes change any row's numbers."""
     method = _methods.get(settings.method)
     dtype = paths.orientation.a0.dtype
     settings = cast_floats(settings, dtype)
@@ -128,51 +150,89 @@ def _pair_run(paths: Path, settings: Settings, steps: int, dt, unroll: int) -> t
     dt = jnp.asarray(dt, dtype)
     batch = paths.orientation.angle.shape[0]
     carry0 = jax.vmap(lambda _: _step.init(dtype, method=method.name))(jnp.arange(batch))
+    k_end = jnp.broadcast_to(jax.vmap(lambda p, v: last_step(p, v, steps, dt, hold))(paths, settings.tool_speed),
+                             (batch,))
+    split = _step.stages(method)
+    freeze = jax.vmap(lambda a, new, old: jax.tree.map(lambda x, y: jnp.where(a, x, y), new, old))
 
-    def one(carry, path, st, k, t):
-        s = arc_length_at(path, t, st.tool_speed)
-        carry, _, _ = _step.step(carry, evaluate(path, s), s, t, k, st, dt)
-        return carry
-
-    def body(carry, k):
+    def one_step(carry, k):
         t = k.astype(dtype) * dt
-        return jax.vmap(one, in_axes=(0, 0, 0, None, None))(carry, paths, settings, k, t), None
+        active = k <= k_end
+        s = jax.vmap(arc_length_at, in_axes=(0, None, 0))(paths, t, settings.tool_speed)
+        pose = jax.vmap(evaluate)(paths, s)
+        if split is None:
+            new, _, _ = jax.vmap(_step.step, in_axes=(0, 0, 0, None, None, 0, None))(
+                carry, pose, s, t, k, settings, dt)
+        else:
+            # The relay's J± probes (two of its three IK solutions) only where some row
+            # of this tile can use them (_step.Stages; benchmarks/README.md, skip_probes).
+            here = jax.vmap(split.here)(carry.gen, pose, settings)
+            need = jax.vmap(split.needs)(carry.gen, here, settings) & active
+            inf = jnp.full((batch,), jnp.inf, dtype)
+            jp, jm = jax.lax.cond(jnp.any(need), lambda: jax.vmap(split.side)(carry.gen, pose, settings),
+                                  lambda: (inf, inf))
+            gen_state, out = jax.vmap(split.decide, in_axes=(0, 0, 0, 0, 0, None))(
+                carry.gen, here, jp, jm, settings, dt)
+            new, _, _ = jax.vmap(_step.advance, in_axes=(0, 0, 0, 0, 0, None, None, 0, None))(
+                carry, gen_state, out, pose, s, t, k, settings, dt)
+        return freeze(active, new, carry)
 
-    carry, _ = jax.lax.scan(body, carry0, jnp.arange(steps, dtype=jnp.int32), unroll=unroll)
-    t_end = jnp.asarray(steps - 1, dtype) * dt
-    s_end = jax.vmap(lambda p, v: arc_length_at(p, t_end, v))(paths, settings.tool_speed)
-    m = jax.vmap(lambda c, se, st: _step.finish(c, se, t_end, dt, st))(carry, s_end, settings)
+    def body(c):
+        carry, k = c
+        for j in range(unroll):
+            carry = one_step(carry, k + j)
+        return carry, k + unroll
+
+    k_last = jnp.max(k_end)
+    carry, _ = jax.lax.while_loop(lambda c: c[1] <= k_last, body, (carry0, jnp.asarray(0, jnp.int32)))
+    t_end = k_end.astype(dtype) * dt
+    s_end = jax.vmap(arc_length_at)(paths, t_end, settings.tool_speed)
+    m = jax.vmap(lambda c, se, te, st: _step.finish(c, se, te, dt, st))(carry, s_end, t_end, settings)
     return m, jax.vmap(lambda c: _step.extras(c, method.name))(carry)
 
 
-def _pair_metrics(paths: Path, settings: Settings, steps: int, dt, unroll: int) -> Metrics:
-    return _pair_run(paths, settings, steps, dt, unroll)[0]
+def _pair_metrics(paths: Path, settings: Settings, steps: int, dt, unroll: int, hold=jnp.inf) -> Metrics:
+    return _pair_run(paths, settings, steps, dt, unroll, hold)[0]
 
 
-def batch_metrics(paths: Path, settings: Settings, steps: int, dt, unroll: int = DEFAULT_UNROLL) -> Metrics:
-    """Jitted metrics of explicit (path, setting) rows: both batched with leading axis B."""
-    return _pair_metrics_jit(paths, settings, int(steps), float(dt), int(unroll))
+def batch_metrics(paths: Path, settings: Settings, steps: int, dt, unroll: int = DEFAULT_UNROLL,
+                  hold: float | None = None) -> Metrics:
+    """Jitted metrics of explicit (path, setting) rows: both batched with leading axis B.
+    ``hold``: each row ends ``hold`` s after its path (None: every row runs ``steps``)."""
+    return _pair_metrics_jit(paths, settings, int(steps), float(dt), int(unroll), _hold(hold))
 
 
 _pair_metrics_jit = jax.jit(_pair_metrics, static_argnums=(2, 3, 4))
+
+
+def _hold(hold) -> float:
+    """``hold`` checked; None becomes inf (every row runs all steps). A traced argument of
+    the kernel: any hold runs on the same compiled code."""
+    if hold is None:
+        return math.inf
+    if isinstance(hold, bool) or not isinstance(hold, (int, float, np.integer, np.floating)) or not hold >= 0:
+        raise ValueError(f"hold must be a number of seconds >= 0 (inf or None: every row runs all steps), "
+                         f"got {hold!r}")
+    return float(hold)
 
 
 @functools.lru_cache(maxsize=64)
 def _chunk_runner(family, method: _methods.Method, steps: int, dt: float, dtype_name: str, unroll: int,
                   devices: tuple):
     """A jitted function of (trajectory ids, setting indices, settings table, seed) for one
-    method (keyed by the registry entry itself, so a re-registered name compiles anew)."""
+    method (keyed by the registry entry itself, so a re-registered name compiles anew),
+    on one fixed shape: ``TILE`` rows per device."""
     dtype = jnp.dtype(dtype_name)
     mesh = jax.sharding.Mesh(np.asarray(devices), ("rows",))
 
-    def local(ids, sidx, table, seed):
+    def local(ids, sidx, table, seed, hold):
         keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(ids.astype(jnp.uint32))
         paths = jax.vmap(lambda k: family.sample(k, dtype))(keys)
         settings = jax.tree.map(lambda x: x[sidx], table)
-        return _pair_run(paths, settings, steps, dt, unroll)
+        return _pair_run(paths, settings, steps, dt, unroll, hold)
 
     sharded = jax.shard_map(
-        local, mesh=mesh, in_specs=(P("rows"), P("rows"), P(), P()), out_specs=P("rows"), check_vma=False
+        local, mesh=mesh, in_specs=(P("rows"), P("rows"), P(), P(), P()), out_specs=P("rows"), check_vma=False
     )
     rows = NamedSharding(mesh, P("rows"))
     return jax.jit(sharded), rows, len(devices)
@@ -240,11 +300,16 @@ def validate(n_paths, steps, dt, chunk_size):
 def run_chunk(
     family, plan: BatchPlan, chunk: int, groups: list[MethodGroup] | Settings, *, seed: int, steps: int,
     dt: float, dtype_name: str, unroll: int = DEFAULT_UNROLL, devices: Sequence | None = None,
+    hold: float | None = None, tile: int | None = None,
 ) -> dict[str, np.ndarray]:
     """Compute one chunk of a plan; returns its columns (ids, setting index, metrics).
 
-    The chunk's rows of each method go through that method's kernel only.
+    The chunk's rows of each method go through that method's kernel only, ``tile`` rows
+    per device at a time (default :data:`TILE`). ``hold``: each row ends ``hold`` s after
+    its path's end, at the latest at step ``steps - 1`` (None: every row runs ``steps``).
     """
+    hold = _hold(hold)
+    tile = TILE if tile is None else int(tile)
     if isinstance(groups, Settings):
         groups = group_settings(groups)
     devices = tuple(jax.local_devices() if devices is None else devices)
@@ -260,18 +325,28 @@ def run_chunk(
             continue
         runner, rows_sharding, n_dev = _chunk_runner(family, _methods.get(g.method), steps, float(dt), dtype_name,
                                                      unroll, devices)
-        # Pad every chunk to the same multiple of the devices: one compiled shape per
-        # method, and rows that compute identically whatever chunk or device they fall on.
-        size = math.ceil(plan.chunk_size / n_dev) * n_dev
+        # Fixed tiles: every call computes exactly `tile` rows per device, whatever the
+        # chunk size and the device count, so every row goes through the same compiled
+        # code on the same shapes and computes bit-identically wherever it falls (XLA's
+        # vectorised loops and fusions depend on the shape: issue 10 item 10).
         r = rows[mine]
+        per_call = tile * n_dev
+        size = math.ceil(r.size / per_call) * per_call
         pad = np.concatenate([r, np.full(size - r.size, r[-1])])
-        ids = jax.device_put((pad % plan.n_paths).astype(np.int32), rows_sharding)
-        sidx = jax.device_put(local[pad // plan.n_paths].astype(np.int32), rows_sharding)
+        parts_m, parts_x = [], []
         with jax.enable_x64(dtype_name == "float64"):
             table = cast_floats(g.table, jnp.dtype(dtype_name))
-            m, extra = runner(ids, sidx, table, jnp.asarray(seed, jnp.uint32))
-            m = jax.tree.map(lambda x: np.asarray(x)[: r.size], m)
-            extra = {k: np.asarray(v)[: r.size] for k, v in extra.items()}
+            seed_arr = jnp.asarray(seed, jnp.uint32)
+            hold_arr = jnp.asarray(hold, jnp.dtype(dtype_name))
+            for lo in range(0, size, per_call):
+                piece = pad[lo:lo + per_call]
+                ids = jax.device_put((piece % plan.n_paths).astype(np.int32), rows_sharding)
+                sidx = jax.device_put(local[piece // plan.n_paths].astype(np.int32), rows_sharding)
+                pm, px = runner(ids, sidx, table, seed_arr, hold_arr)
+                parts_m.append(pm)
+                parts_x.append(px)
+            m = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[: r.size], *parts_m)
+            extra = {k: np.concatenate([np.asarray(p[k]) for p in parts_x])[: r.size] for k in parts_x[0]}
         cols = metrics_columns(m)
         for name in extra_names:
             cols[name] = extra.get(name, np.full(r.size, np.nan, jnp.dtype(dtype_name)))
@@ -295,6 +370,7 @@ def iter_batch(
     chunks: Sequence[int] | None = None,
     devices: Sequence | None = None,
     unroll: int = DEFAULT_UNROLL,
+    hold: float | None = None,
 ) -> Iterator[tuple[int, pd.DataFrame]]:
     """Yield ``(chunk index, runs table of that chunk)`` as each chunk finishes.
 
@@ -303,6 +379,7 @@ def iter_batch(
     """
     fam = _resolve_family(family)
     validate(n_paths, steps, dt, chunk_size)
+    hold = _hold(hold)
     if devices is None:
         use_host_devices()
     settings = Settings() if settings is None else settings
@@ -313,7 +390,7 @@ def iter_batch(
     todo = range(plan.n_chunks) if chunks is None else chunks
     for c in todo:
         cols = run_chunk(fam, plan, c, groups, seed=seed, steps=steps, dt=dt, dtype_name=dtype_name,
-                         unroll=unroll, devices=devices)
+                         unroll=unroll, devices=devices, hold=hold)
         yield c, assemble(cols, scols, fam.name, seed)
 
 
@@ -341,6 +418,7 @@ def run_batch(
     devices: Sequence | None = None,
     unroll: int = DEFAULT_UNROLL,
     progress: Callable[[int, int], None] | None = None,
+    hold: float | None = None,
 ) -> pd.DataFrame:
     """Simulate ``n_paths`` random paths of ``family`` under every setting; one row per pair.
 
@@ -351,9 +429,14 @@ def run_batch(
         settings: one :class:`jaxik.Settings`, a sequence of them, or a batched one
             (leading axis = setting); defaults to the seed's settings with the relay on.
         seed: the PRNG seed of the path family.
-        steps, dt: time steps T and step dt (s), fixed for the whole batch.
+        steps, dt: time steps T and step dt (s): the longest run; ``(steps-1)·dt`` is the
+            sweep's ``duration``.
+        hold: seconds each row runs after its path's end (``L/v``): row i lasts
+            ``min((steps-1)·dt, L_i/v_i + hold)`` and its steps after that are inactive;
+            None (or inf) = every row runs all ``steps`` (sweeps default to 1 s).
         dtype: ``"float32"`` or ``"float64"`` (default: JAX's default float).
-        chunk_size: rows per device pass; larger batches run in chunks.
+        chunk_size: rows per chunk (one runs-table part); each chunk runs as fixed tiles of
+            :data:`TILE` rows per device, so rows do not depend on it.
         devices: the devices to shard over (default: all local devices).
         unroll: time steps unrolled per scan iteration.
         progress: called as ``progress(rows_done, rows_total)`` after each chunk.
@@ -366,7 +449,7 @@ def run_batch(
     parts = []
     done = 0
     for _, df in iter_batch(family, n_paths, settings, seed=seed, steps=steps, dt=dt, dtype=dtype,
-                            chunk_size=chunk_size, devices=devices, unroll=unroll):
+                            chunk_size=chunk_size, devices=devices, unroll=unroll, hold=hold):
         if not parts:  # inputs are valid once the first chunk is back
             total = n_paths * _total_settings(group_settings(Settings() if settings is None else settings))
         parts.append(df)
@@ -402,3 +485,22 @@ def sample_family(family, seed: int, ids, dtype=None) -> Path:
     dtype = jnp.dtype(_resolve_dtype(dtype))
     keys = path_keys(seed, np.atleast_1d(np.asarray(ids)))
     return jax.vmap(lambda k: fam.sample(k, dtype))(keys)
+
+
+def row_steps(family, seed: int, ids, steps: int, dt: float, speed=Settings.tool_speed, hold=None,
+              dtype=None) -> np.ndarray:
+    """How many steps rows ``ids`` of a batch ran (:func:`last_step` + 1), for the same
+    arguments as :func:`run_batch` (``speed``: the rows' ``tool_speed``, a scalar or one
+    per id). ``simulate(sample_paths(family, seed, ids, steps, dt, speed)[i][:n[i]], st)``
+    with ``n = row_steps(...)`` reproduces row ``ids[i]``."""
+    validate(1, steps, dt, 1)
+    hold = _hold(hold)
+    dtype_name = _resolve_dtype(dtype)
+    ids = np.atleast_1d(np.asarray(ids))
+    with jax.enable_x64(dtype_name == "float64"):
+        paths = sample_family(family, seed, ids, dtype_name)
+        speed = jnp.broadcast_to(jnp.asarray(speed, dtype_name), ids.shape)
+        # hold traced, as in the kernel (a folded constant could round differently).
+        k = jax.jit(jax.vmap(lambda p, v, h: last_step(p, v, steps, dt, h), in_axes=(0, 0, None)))(
+            paths, speed, jnp.asarray(hold, dtype_name))
+        return np.broadcast_to(np.asarray(k), ids.shape) + 1

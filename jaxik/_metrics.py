@@ -41,6 +41,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
+from . import _fastmath as fm
 from ._generator import STOP_NONE, GeneratorOutput
 from ._kinematics import fk
 from ._params import ArmParams, DriveParams, MetricParams, cast_floats
@@ -219,7 +220,9 @@ def update(
     r_act, a_act, _ = fk(q_act[:6], q_act[6], arm)
     d_r, d_a = r_act - r_des, a_act - a_des
     err = jnp.sqrt(d_r[0] ** 2 + d_r[1] ** 2 + d_r[2] ** 2)
-    ori = 2 * jnp.arcsin(jnp.clip(jnp.sqrt(d_a[0] ** 2 + d_a[1] ** 2 + d_a[2] ** 2) / 2, 0, 1))
+    # _fastmath.arcsin: XLA's arcsin is a slow select chain; within its ulp bounds
+    # (tests/test_fastmath.py), -8 % per step (benchmarks/README.md, ori_asin).
+    ori = 2 * fm.arcsin(jnp.clip(jnp.sqrt(d_a[0] ** 2 + d_a[1] ** 2 + d_a[2] ** 2) / 2, 0, 1))
     err = jnp.where(e, err, 0)
     ori = jnp.where(e, ori, 0)
 

@@ -84,7 +84,7 @@ def write_meta(out: FsPath, sweep: Sweep, extra: dict) -> dict:
         "sweep": sweep.name, "sweep_file": sweep.path, "fingerprint": sweep.fingerprint(),
         "seed": sweep.seed, "dtype": sweep.dtype, "trajectories": sweep.trajectories,
         "settings": len(sweep.settings), "families": [f.name for f in sweep.families],
-        "steps": sweep.steps, "dt": sweep.dt, "chunk_size": sweep.chunk_size,
+        "steps": sweep.steps, "dt": sweep.dt, "chunk_size": sweep.chunk_size, "hold": sweep.hold,
     })
     meta.update(extra)
     tmp = meta_path.with_suffix(".tmp")
@@ -134,7 +134,7 @@ def compute(out: FsPath, sweep: Sweep, todo: list[Task], progress=None) -> dict:
     for t in pending:
         fam = sweep.families[t.family_index]
         cols = run_chunk(fam, plan, t.chunk, groups, seed=sweep.seed, steps=sweep.steps, dt=sweep.dt,
-                         dtype_name=sweep.dtype)
+                         dtype_name=sweep.dtype, hold=sweep.hold)
         df = assemble(cols, sframe, fam.name, sweep.seed)
         df.insert(5, "label", labels[df["setting"].to_numpy()])
         tmp = parts / (t.part_name(sweep) + ".tmp")
@@ -234,7 +234,7 @@ def record(out: FsPath, sweep: Sweep, runs: pd.DataFrame, summary: pd.DataFrame,
            paper_runs=None) -> FsPath:
     """Re-simulate the worst trajectories and the seed's scenario, and write recording.rrd."""
     from . import rerun_log
-    from ._batch import sample_paths
+    from ._batch import row_steps, sample_paths
     from ._simulate import simulate
 
     (fixed_i, fixed), (relay_i, relay) = reference_settings(sweep, summary)
@@ -244,8 +244,10 @@ def record(out: FsPath, sweep: Sweep, runs: pd.DataFrame, summary: pd.DataFrame,
         fam = next(f for f in sweep.families if f.name == row.family)
         base = f"worst/{rank + 1}-{row.family}-{row.trajectory}"
         for method, st in (("fixed", fixed), ("relay", relay)):
-            traj = sample_paths(fam, sweep.seed, [row.trajectory], sweep.steps, sweep.dt,
-                                speed=float(np.asarray(st.tool_speed)), dtype=sweep.dtype)[0]
+            speed = float(np.asarray(st.tool_speed))
+            n = int(row_steps(fam, sweep.seed, [row.trajectory], sweep.steps, sweep.dt, speed, sweep.hold,
+                              sweep.dtype)[0])  # the row's own duration (path time + hold)
+            traj = sample_paths(fam, sweep.seed, [row.trajectory], n, sweep.dt, speed=speed, dtype=sweep.dtype)[0]
             run = simulate(traj, st)
             label = f"{row.family} #{row.trajectory} ({method}), worst rank {rank + 1}"
             trajs.append((f"{base}/{method}", run, traj, st.arm, float(np.asarray(st.gen.J_th)), label))

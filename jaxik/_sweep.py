@@ -11,7 +11,9 @@ with the sweep's seed.
     seed = 0
     trajectories = 1000              # per setting and family
     dt = 0.01
-    duration = 30.0                  # s; steps = round(duration / dt) + 1
+    duration = 30.0                  # s, the longest run; steps = round(duration / dt) + 1
+    hold = 1.0                       # s: a run ends `hold` after its path's end (L/v),
+                                     # at the latest at `duration`; inf: every run lasts `duration`
     dtype = "float32"
     chunk_size = 4096
     worst = 5                        # trajectories re-simulated into the recording
@@ -76,8 +78,12 @@ def setting_keys() -> dict[str, tuple]:
 
 RUN_KEYS = {
     "name": str, "description": str, "seed": int, "trajectories": int, "dt": float,
-    "duration": float, "steps": int, "dtype": str, "chunk_size": int, "worst": int,
+    "duration": float, "steps": int, "dtype": str, "chunk_size": int, "worst": int, "hold": float,
 }
+# Seconds a run goes on after its path's end (issue 12 item 3): the tool holds still at the
+# last pose, long enough to see the arm settle, short enough that per-run figures and
+# time-based rates are not dominated by standing still.
+DEFAULT_HOLD = 1.0
 SECTION_KEYS = {"family", "families", "group", "grid", "random", "settings"}
 GROUP_KEYS = {"label", "grid", "random"}
 RANDOM_KEYS = {"dist", "low", "high", "count"}
@@ -105,6 +111,7 @@ class Sweep:
     settings: tuple  # tuple of dicts: every setting key -> value, plus "label"
     source: str  # the TOML text
     path: str
+    hold: float = DEFAULT_HOLD  # s after each path's end (inf: every run lasts `duration`)
 
     @property
     def duration(self) -> float:
@@ -116,7 +123,7 @@ class Sweep:
     def fingerprint(self) -> str:
         """A hash of everything that determines the results (for resume and multi-process checks)."""
         text = repr((self.seed, self.trajectories, self.dt, self.steps, self.dtype, self.chunk_size,
-                     self.families, [sorted((k, repr(v)) for k, v in s.items()) for s in self.settings]))
+                     self.hold, self.families, [sorted((k, repr(v)) for k, v in s.items()) for s in self.settings]))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -299,6 +306,9 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
         raise SweepError(f"{file}: steps = {steps!r}: T must be >= 2")
     if steps > MAX_STEPS:
         raise SweepError(f"{file}: steps = {steps!r}: T must be <= {MAX_STEPS:,} (steps are counted in int32)")
+    hold = float(run.get("hold", DEFAULT_HOLD))
+    if not hold >= 0:  # NaN too; inf is allowed
+        raise SweepError(f"{file}: hold = {hold!r}: must be >= 0 s (inf: every run lasts the whole duration)")
     dtype = run.get("dtype", "float32")
     if dtype not in ("float32", "float64"):
         raise SweepError(f"{file}: dtype = {dtype!r}: must be \"float32\" or \"float64\"")
@@ -367,7 +377,7 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
         _check_float32(file, settings)
     return Sweep(name=name, description=str(run.get("description", "")), seed=seed, trajectories=trajectories,
                  dt=dt, steps=steps, dtype=dtype, chunk_size=chunk, worst=worst, families=fams,
-                 settings=tuple(settings), source=text, path=file)
+                 settings=tuple(settings), source=text, path=file, hold=hold)
 
 
 def load_sweep(path, overrides: dict | None = None) -> Sweep:

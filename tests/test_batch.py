@@ -73,6 +73,37 @@ def test_streaming_metrics_equal_simulate_histories(batch64):
     assert both.has_jump.any() and both.has_violation.any() and both.clean.any()
 
 
+def test_rows_end_hold_seconds_after_their_path(batch64):
+    # Duration follows the path (issue 12 item 3): a faster tool shortens most paths below
+    # the run's 8 s, so rows end at their own L/v + hold. Same shapes and methods as the
+    # fixture (hold is a traced argument): no new compile.
+    sets, _ = batch64
+    fast = [dataclasses.replace(st, tool_speed=0.6) for st in sets]
+    hold = 0.5
+    df = jaxik.run_batch(FAMILIES[0], 9, fast, seed=3, steps=STEPS, dt=DT, dtype="float64", chunk_size=CHUNK,
+                         hold=hold)
+    full = jaxik.run_batch(FAMILIES[0], 9, fast, seed=3, steps=STEPS, dt=DT, dtype="float64", chunk_size=CHUNK)
+    n = jaxik.row_steps(FAMILIES[0], 3, np.arange(9), STEPS, DT, 0.6, hold, dtype="float64")
+    # Just inside the bound: t_end = (n-1)·dt <= L/v + hold < n·dt, and n < STEPS for most.
+    paths = jaxik.sample_family(FAMILIES[0], 3, np.arange(9), "float64")
+    with jax.enable_x64(True):
+        end = np.asarray(paths.total_length) / 0.6 + hold
+    assert ((n - 1) * DT <= end + 1e-12).all() and (end < n * DT).all()
+    assert (n < STEPS).sum() >= 6
+    done = df.completed.to_numpy()
+    np.testing.assert_allclose(df.stop_time[done], ((n[df.trajectory] - 1) * DT)[done], rtol=0, atol=1e-12)
+    assert (df.path_time <= df.stop_time + 1e-12)[done].all()
+    # Past its end a row counts nothing: fewer emitted steps than the full-length run.
+    short = (n[df.trajectory] < STEPS) & done & full.completed.to_numpy()
+    assert short.sum() >= 4 and (df.n_emitted[short] < full.n_emitted[short]).all()
+    with jax.enable_x64(True):
+        traj = jaxik.sample_paths(FAMILIES[0], 3, np.arange(9), STEPS, DT, speed=0.6, dtype="float64")
+        for j in (0, 1):  # fixed and relay, each row simulated over its own steps
+            for i in range(9):
+                run = jaxik.simulate(jax.tree.map(lambda x: x[i][: n[i]], traj), fast[j])
+                _compare(df[(df.trajectory == i) & (df.setting == j)].iloc[0], run.metrics, (i, j))
+
+
 def test_table_has_every_setting_and_no_nan(batch64):
     sets, frames = batch64
     df = frames[0]

@@ -152,21 +152,30 @@ def test_two_processes_equal_one_row_for_row(box):
     assert (out / "summary.csv").is_file()
 
 
-def test_sharded_over_two_devices_equals_one_device():
+def test_rows_are_bit_identical_whatever_the_chunks_devices_and_processes(box):
+    # Issue 10 item 10: every kernel call has the same shape (jaxik._batch.TILE rows per
+    # device), so a row does not depend on where it falls. Before fixed tiles, chunks of 8
+    # against 48 differed in 92 of 320 rows and 1 against 2 devices in 11.
     import jaxik
     from jaxik._sweep import parse_sweep
 
     devices = jax.local_devices()
     if len(devices) < 2:
         pytest.skip("needs 2 local devices (tests/conftest.py asks for 2 CPU devices)")
-    settings = parse_sweep(TINY).build_settings()
-    # 11 paths x 3 settings = 33 rows in chunks of 7 (odd: 2 devices pad each to 8), the
-    # last chunk short (5 rows).
-    kw = dict(seed=5, steps=200, dt=0.01, chunk_size=7, unroll=1, dtype="float32")
-    one = jaxik.run_batch("seed_like", 11, settings, devices=devices[:1], **kw)
-    two = jaxik.run_batch("seed_like", 11, settings, devices=devices[:2], **kw)
-    assert len(one) == 33 and one["clean"].nunique() == 2  # real, varied results
-    pd.testing.assert_frame_equal(one, two, check_exact=True)
+    sweep = parse_sweep(TINY)
+    settings = sweep.build_settings()
+    # The reference: one process with one device, chunks of 16, through the CLI (the test
+    # above shows two processes equal it row for row).
+    ref = box["runs"]
+    kw = dict(seed=sweep.seed, steps=sweep.steps, dt=sweep.dt, dtype=sweep.dtype, hold=sweep.hold)
+    for n_dev in (1, 2):
+        for chunk in (5, 16, 72):  # odd and short chunks, the plan's own, one chunk for all
+            df = jaxik.run_batch("seed_like", sweep.trajectories, settings, devices=devices[:n_dev],
+                                 chunk_size=chunk, **kw)
+            cols = [c for c in df.columns if c in ref.columns]
+            assert len(cols) > 80 and len(df) == 72 and df["clean"].nunique() == 2  # every column, varied rows
+            pd.testing.assert_frame_equal(df[cols], ref[cols], check_exact=True, check_dtype=False,
+                                          obj=f"{n_dev} device(s), chunk_size {chunk}")
 
 
 def test_killed_process_chunks_are_redone_on_resume(box):
