@@ -1,15 +1,24 @@
-"""The batch engine: (trajectory, setting) pairs in one jitted, sharded, time-major scan.
+"""The batch engine: (trajectory, setting) pairs in one jitted, sharded, time-major loop.
 
 Layout (the one place where batching is applied): the per-sample step of
-:mod:`jaxik._step` is ``vmap``-ed over the rows of a chunk, and ``lax.scan``-ned over
-time with the batch inside the loop (time-major), partly unrolled. Each row's path is
-generated from ``(seed, trajectory id)`` inside the kernel and evaluated at every step
-from its compact parameters, so no ``(T, B, ·)`` array ever exists and memory does not
-grow with the number of steps. Chunks of rows are sharded over the local devices
-(one CPU device per core, or the GPUs) with ``shard_map``: rows never interact.
+:mod:`jaxik._step` is ``vmap``-ed over the rows of a tile, and looped over time with the
+batch inside the loop (time-major). Each row's path is generated from ``(seed,
+trajectory id)`` inside the kernel and evaluated at every step from its compact
+parameters, so no ``(T, B, ·)`` array ever exists and memory does not grow with the
+number of steps. Tiles are sharded over the local devices (one CPU device per core, or
+the GPUs) with ``shard_map``: rows never interact.
 
-Every chunk has the same padded shape, so rows compute bit-identically whatever the
-chunking, the number of devices or processes.
+Per tile and step, the relay's two J± probes run only if some row of the tile needs them
+(``lax.cond``, :class:`jaxik._step.Stages`); a row ends ``hold`` s after its path
+(:func:`last_step`), is frozen after that, and the loop stops when every row of the tile
+has ended. None of this changes any row's numbers.
+
+Reproducibility: every kernel call computes exactly :data:`TILE` rows per device,
+whatever the chunk size, the number of devices or processes, so every row goes through
+the same compiled code on the same shapes and its metrics are bit-identical wherever it
+falls (tests/test_distributed.py checks chunk sizes × 1 and 2 devices × 1 and 2
+processes, every column). Not across dtypes, jax/XLA versions, platforms (CPU vs GPU) or
+CPUs with different vector units, nor for another ``TILE``.
 """
 
 from __future__ import annotations
@@ -175,7 +184,9 @@ def _pair_run(paths: Path, settings: Settings, steps: int, dt, unroll: int, hold
                 carry.gen, here, jp, jm, settings, dt)
             new, _, _ = jax.vmap(_step.advance, in_axes=(0, 0, 0, 0, 0, None, None, 0, None))(
                 carry, gen_state, out, pose, s, t, k, settings, dt)
-        return freeze(active, new, carry)
+        # Freeze ended rows only in tiles that have some: a select over the whole carry at
+        # every step costs ~20 % of a step (0.43 against 0.35 cpu-µs, benchmarks/README.md).
+        return jax.lax.cond(jnp.all(active), lambda: new, lambda: freeze(active, new, carry))
 
     def body(c):
         carry, k = c

@@ -98,8 +98,10 @@ def test_rows_end_hold_seconds_after_their_path(batch64):
     assert short.sum() >= 4 and (df.n_emitted[short] < full.n_emitted[short]).all()
     with jax.enable_x64(True):
         traj = jaxik.sample_paths(FAMILIES[0], 3, np.arange(9), STEPS, DT, speed=0.6, dtype="float64")
-        for j in (0, 1):  # fixed and relay, each row simulated over its own steps
-            for i in range(9):
+        # Fixed and relay, each row simulated over its own steps (one compile per length:
+        # two paths ending early are enough).
+        for j in (0, 1):
+            for i in np.flatnonzero(n < STEPS)[:2]:
                 run = jaxik.simulate(jax.tree.map(lambda x: x[i][: n[i]], traj), fast[j])
                 _compare(df[(df.trajectory == i) & (df.setting == j)].iloc[0], run.metrics, (i, j))
 
@@ -177,6 +179,9 @@ def test_paths_leave_the_fixed_base_reach():
         (dict(settings=[]), "at least one"),
         (dict(chunk_size=0), "chunk_size"),
         (dict(dtype="float16"), "float32 or float64"),
+        (dict(hold=-1.0), r"hold must be a number of seconds >= 0 .*got -1.0"),
+        (dict(hold=float("nan")), "hold must be .*got nan"),
+        (dict(hold="1"), "hold must be .*got '1'"),
     ],
 )
 def test_bad_input_raises_before_compiling(kwargs, match):

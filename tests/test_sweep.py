@@ -62,6 +62,14 @@ J_th = { low = 0.8, high = 0.95, count = 2 }
     assert a.fingerprint() != c.fingerprint() and a.fingerprint() == b.fingerprint()
 
 
+def test_hold_defaults_to_one_second_and_inf_keeps_the_whole_duration():
+    assert parse_sweep("duration = 20.0").hold == 1.0
+    inf = parse_sweep("duration = 20.0\nhold = inf")
+    assert inf.hold == float("inf") and inf.steps == 2001
+    assert parse_sweep("hold = 0").hold == 0.0  # an int is a number of seconds
+    assert inf.fingerprint() != parse_sweep("duration = 20.0").fingerprint()  # results differ
+
+
 @pytest.mark.parametrize(
     "text, match",
     [
@@ -77,6 +85,9 @@ J_th = { low = 0.8, high = 0.95, count = 2 }
         ("trajectories = 2.5", r"trajectories = 2.5: must be an integer"),
         ("steps = 1", r"steps = 1: T must be >= 2"),
         ("dt = -0.01", r"dt = -0.01: must be > 0"),
+        ("hold = -0.5", r"hold = -0.5: must be >= 0 s"),
+        ("hold = nan", r"hold = nan: must be >= 0 s"),
+        ("hold = 'long'", r"hold = 'long': must be a number"),
         ("dtype = 'float16'", r"dtype = 'float16'"),
         ("method = 'hover'", r"method = 'hover': method must be"),
         ("indicators = ['J7']", r"indicators = \['J7'\]"),
