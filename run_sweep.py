@@ -46,6 +46,11 @@ def fail(msg) -> int:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["inspect"]:  # python run_sweep.py inspect DIR --trajectory I --setting S
+        from jaxik.inspect import main as inspect_main
+
+        return inspect_main(argv[1:])
     args = parser().parse_args(argv)
     import jaxik
     from jaxik import _distributed as dist

@@ -177,7 +177,8 @@ def merge(out: FsPath, sweep: Sweep) -> None:
 
 # The columns that the summary, the recording's overview and the choice of the worst
 # trajectories read: loading only these keeps the end of a large sweep small.
-SUMMARY_COLUMNS = ("family", "setting", "label", "trajectory", "jumps", "base_direction_changes")
+SUMMARY_COLUMNS = ("family", "setting", "label", "trajectory", "jumps", "base_direction_changes",
+                   "smooth", "drivable")
 
 
 def load_runs(out: FsPath) -> pd.DataFrame:
@@ -230,30 +231,57 @@ def worst_rows(runs: pd.DataFrame, setting: int | None, k: int) -> pd.DataFrame:
     return order.head(k)
 
 
+def drive_limits(st) -> dict:
+    """The drive limits of a setting, as rows of a run's summary document in the recording."""
+    omega = np.ravel(np.asarray(st.drive.omega_max, np.float64))
+    return {"drive limit ω_max, rad/s (q1..q6)": " ".join(f"{w:g}" for w in np.broadcast_to(omega, 6)),
+            "drive limit v7_max, m/s": f"{float(np.asarray(st.drive.v7_max)):g}"}
+
+
+def replay_entries(sweep: Sweep, family: str, trajectories, settings, prefixes, labels):
+    """Rows ``(trajectories[i], settings[i])`` of ``family`` re-run with full histories in the
+    sweep's dtype (:func:`jaxik._replay.replay_rows`: the batch kernel's computation, so
+    each run's metrics are the row's): ``(entries, replays)``, the entries for
+    :func:`jaxik.rerun_log.write_recording` and the :class:`jaxik._replay.Replay` of each."""
+    from ._replay import replay_rows
+
+    fam = next(f for f in sweep.families if f.name == family)
+    reps = replay_rows(fam, sweep.seed, list(trajectories), list(settings), steps=sweep.steps, dt=sweep.dt,
+                       dtype=sweep.dtype)
+    entries = [dict(prefix=p, run=r.run, traj=r.traj, arm=st.arm, J_th=float(np.asarray(st.gen.J_th)), label=lab,
+                    method=st.method, limits=drive_limits(st))
+               for p, r, st, lab in zip(prefixes, reps, settings, labels)]
+    return entries, reps
+
+
 def record(out: FsPath, sweep: Sweep, runs: pd.DataFrame, summary: pd.DataFrame, findings_md: str | None,
            paper_runs=None) -> FsPath:
-    """Re-simulate the worst trajectories and the seed's scenario, and write recording.rrd."""
+    """Re-run the worst trajectories (fixed base and relay, :func:`replay_entries`) and take
+    the seed's scenario, and write recording.rrd."""
     from . import rerun_log
-    from ._batch import sample_paths
-    from ._simulate import simulate
 
     (fixed_i, fixed), (relay_i, relay) = reference_settings(sweep, summary)
     trajs = []
     pairs = []
-    for rank, row in enumerate(worst_rows(runs, relay_i, sweep.worst).itertuples()):
-        fam = next(f for f in sweep.families if f.name == row.family)
-        base = f"worst/{rank + 1}-{row.family}-{row.trajectory}"
-        for method, st in (("fixed", fixed), ("relay", relay)):
-            traj = sample_paths(fam, sweep.seed, [row.trajectory], sweep.steps, sweep.dt,
-                                speed=float(np.asarray(st.tool_speed)), dtype=sweep.dtype)[0]
-            run = simulate(traj, st)
-            label = f"{row.family} #{row.trajectory} ({method}), worst rank {rank + 1}"
-            trajs.append((f"{base}/{method}", run, traj, st.arm, float(np.asarray(st.gen.J_th)), label))
-        pairs.append((f"{base}/fixed", f"{base}/relay", f"worst {rank + 1}: {row.family} #{row.trajectory}"))
+    worst = worst_rows(runs, relay_i, sweep.worst).reset_index(drop=True)
+    base = [f"worst/{k + 1}-{row.family}-{row.trajectory}" for k, row in enumerate(worst.itertuples())]
+    by_prefix = {}
+    for family, rows in worst.groupby("family", sort=False):  # one replay call per family
+        ids, b = rows["trajectory"].tolist(), [base[k] for k in rows.index]
+        entries, _ = replay_entries(
+            sweep, family, ids * 2, [fixed] * len(ids) + [relay] * len(ids),
+            [f"{x}/{m}" for m in ("fixed", "relay") for x in b],
+            [f"{family} #{i} ({m}), worst rank {k + 1}" for m in ("fixed", "relay") for k, i in zip(rows.index, ids)])
+        by_prefix.update((e["prefix"], e) for e in entries)
+    for k, (row, b) in enumerate(zip(worst.itertuples(), base)):
+        trajs += [by_prefix[f"{b}/fixed"], by_prefix[f"{b}/relay"]]
+        pairs.append((f"{b}/fixed", f"{b}/relay", f"worst {k + 1}: {row.family} #{row.trajectory}"))
     if paper_runs is not None:
         (traj, fr, rr_), arm, J_th = paper_runs
-        trajs.append(("seed/fixed", fr, traj, arm, J_th, "seed's scenario, fixed base (fig. 6)"))
-        trajs.append(("seed/relay", rr_, traj, arm, J_th, "seed's scenario, relay generator (fig. 8)"))
+        trajs.append(dict(prefix="seed/fixed", run=fr, traj=traj, arm=arm, J_th=J_th, method="fixed",
+                          label="seed's scenario, fixed base (fig. 6)", limits=drive_limits(fixed)))
+        trajs.append(dict(prefix="seed/relay", run=rr_, traj=traj, arm=arm, J_th=J_th, method="relay",
+                          label="seed's scenario, relay generator (fig. 8)", limits=drive_limits(relay)))
         pairs.insert(0, ("seed/fixed", "seed/relay", "seed's scenario: fixed vs relay (figs. 6 and 8)"))
     return rerun_log.write_recording(out / "recording.rrd", summary=summary, runs=runs, trajectories=trajs,
                                      findings_md=findings_md, pairs=pairs,
@@ -407,7 +435,9 @@ def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, 
         scenario = None
         if paper:
             scenario = (rep or {}).get("paper") or paper_scenario(summary, dt=sweep.dt, dtype=sweep.dtype)
-        record(out, sweep, runs, summary, rep.get("findings_md") if rep else None, paper_runs=scenario)
+        t_rec = time.perf_counter()
+        rrd = record(out, sweep, runs, summary, rep.get("findings_md") if rep else None, paper_runs=scenario)
+        stats = {**stats, "recording_s": time.perf_counter() - t_rec, "recording_bytes": rrd.stat().st_size}
     wall = time.perf_counter() - t_start
     write_meta(out, sweep, {**environment(), "wall_s": wall, **stats, "rows": len(runs),
                             "completed_at": _dt.datetime.now().isoformat(timespec="seconds")})
