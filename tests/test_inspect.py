@@ -1,0 +1,105 @@
+"""Inspect any row: the replay of a row (jaxik._replay, what the recording and
+``python -m jaxik.inspect`` show) equals the row of runs.parquet in every metric column."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import jax
+import numpy as np
+import pandas as pd
+import pytest
+from rerun.chunk import RrdReader
+
+import jaxik
+from jaxik import _inspect
+from jaxik._replay import LANES, replay_rows
+from jaxik.table import metrics_columns
+
+N, STEPS = 8, 251  # 8 paths x 2 settings (8 rows per device on the 2 test devices), 10 s
+
+SWEEP = f"""
+name = "inspect"
+seed = 5
+trajectories = {N}
+dt = 0.04
+steps = {STEPS}
+dtype = "float64"
+worst = 1
+
+[family]
+name = "seed_like"
+
+[[group]]
+label = "fixed base"
+method = "fixed"
+
+[[group]]
+label = "relay"
+method = "relay"
+J_th = 0.85
+q7_dot = 0.6
+"""
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    root = tmp_path_factory.mktemp("inspect")
+    (root / "sweep.toml").write_text(SWEEP)
+    res = jaxik.run_sweep(root / "sweep.toml", root / "run", recording=False, report=False, paper=False)
+    return res.out
+
+
+def test_replays_equal_every_row(folder):
+    runs = pd.read_parquet(folder / "runs.parquet")
+    sweep = jaxik.load_sweep(folder / "sweep.toml")
+    built = sweep.build_settings()
+    assert len(runs) == 2 * N and LANES == 8
+    reps = replay_rows(sweep.families[0], sweep.seed, runs["trajectory"].tolist(),
+                       [built[s] for s in runs["setting"]], steps=sweep.steps, dt=sweep.dt, dtype=sweep.dtype)
+    n_cols = len(metrics_columns(jax.tree.map(lambda x: np.asarray(x)[None], reps[0].run.metrics)))
+    for (_, row), rep in zip(runs.iterrows(), reps):
+        replayed, diff = _inspect.compare(row, rep.run.metrics, rep.extras)
+        assert len(replayed) == n_cols > 80  # every metric column of the runs table
+        assert diff == {}, (row.trajectory, row.setting, diff)
+        assert rep.run.q.dtype == np.float64 and rep.traj.r.dtype == np.float64  # the sweep's dtype
+    # The comparison is worth something only if the rows differ in outcome.
+    assert runs["completed"].nunique() == 2 and runs["jumps"].nunique() > 1
+    # And it can fail: a row of another trajectory differs.
+    _, diff = _inspect.compare(runs.iloc[0], reps[1].run.metrics)
+    assert diff
+
+
+def test_inspect_writes_the_row_the_fixed_base_and_the_oracle(folder, capsys):
+    runs = pd.read_parquet(folder / "runs.parquet")
+    row = runs[(runs.setting == 1) & ~runs.clean].iloc[0] if (~runs[runs.setting == 1].clean).any() \
+        else runs[runs.setting == 1].iloc[0]
+    i = int(row.trajectory)
+    assert _inspect.main([str(folder), "--trajectory", str(i), "--setting", "1"]) == 0
+    out = capsys.readouterr().out
+    path = folder / "inspect" / f"seed_like-{i}-s1.rrd"
+    assert "replay equals the row of runs.parquet in all" in out and str(path) in out
+    store = defaultdict(list)
+    for chunk in RrdReader(path).stream():
+        store[chunk.entity_path].append(chunk)
+    base = f"/inspect/seed_like-{i}/s1"
+    for who in ("relay", "fixed", "oracle"):
+        assert f"{base}/{who}/q" in store and f"{base}/{who}/info" in store
+    assert f"{base}/relay/generator/J_plus" in store and f"{base}/oracle/generator/J_plus" not in store
+    (doc,) = [c.to_record_batch().column("TextDocument:text").to_pylist()[-1][0] for c in store["/findings"]]
+    assert doc.startswith(f"# Inspect: seed_like #{i}, setting 1 (relay)") and "equals the row" in doc
+    assert "## The oracle on this path" in doc
+    # The same function, through run_sweep.py's dispatch, for a row the folder lacks.
+    import run_sweep
+
+    assert run_sweep.main(["inspect", str(folder), "--trajectory", str(N), "--setting", "0"]) == 2
+    assert f"--trajectory {N}: must be an integer in [0, {N})" in capsys.readouterr().err
+
+
+def test_inspect_refuses_bad_folders(folder, tmp_path, capsys):
+    assert _inspect.main([str(tmp_path), "--trajectory", "0", "--setting", "0"]) == 2
+    assert "no sweep.toml, not a jaxik run folder" in capsys.readouterr().err
+    with pytest.raises(_inspect.InspectError, match="--setting 2: must be an integer in \\[0, 2\\)"):
+        _inspect.inspect_row(folder, 0, 2)
+    with pytest.raises(_inspect.InspectError, match="--family 'spline'"):
+        _inspect.inspect_row(folder, 0, 0, family="spline")
