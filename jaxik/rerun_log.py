@@ -310,7 +310,9 @@ def log_run(
     scene = _path(p, "scene")
     rec.log(scene, rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
     ks = _scene_index(end, dt)
-    pts = _joint_points(q[ks], q7[ks], arm)
+    # FK over the whole run (one compiled shape per run length), then the scene's samples.
+    q_all_steps = np.asarray(run.q, np.float64)
+    pts = _joint_points(q_all_steps, np.asarray(run.q7, np.float64), arm)[ks]
     ok = np.all(np.isfinite(pts), axis=(1, 2))  # NaN before anything was emitted
     if ok.any():
         tk = _time(t[ks][ok])
@@ -323,7 +325,8 @@ def log_run(
                          columns=rr.Points3D.columns(positions=pts[ok].reshape(-1, 3)).partition(np.full(ok.sum(), 5)))
     seen = (np.cumsum(emitted) > 0)[:end][ks]  # the drives start on the first program
     if seen.any():
-        act = _joint_points(q_act[ks][seen, :6], q_act[ks][seen, 6], arm)
+        qa = np.asarray(run.q_act, np.float64)
+        act = _joint_points(qa[:, :6], qa[:, 6], arm)[ks][seen]
         rec.log(_path(scene, "arm/drive"), rr.LineStrips3D.from_fields(colors=[(150, 150, 150, 160)], radii=[0.01]),
                 static=True)
         rec.send_columns(_path(scene, "arm/drive"), indexes=[_time(t[ks][seen])],
