@@ -16,7 +16,10 @@ from jaxik import _inspect
 from jaxik._replay import LANES, replay_rows
 from jaxik.table import metrics_columns
 
-N, STEPS = 8, 251  # 8 paths x 2 settings (8 rows per device on the 2 test devices), 10 s
+# 8 paths x 2 settings (8 rows per device on the 2 test devices), 10 s. One method only,
+# to compile one batch and one replay kernel (the fixed base beside a row goes through the
+# same replay_entries as the recording's worst-K pairs, which test_cli covers).
+N, STEPS = 8, 251
 
 SWEEP = f"""
 name = "inspect"
@@ -31,8 +34,10 @@ worst = 1
 name = "seed_like"
 
 [[group]]
-label = "fixed base"
-method = "fixed"
+label = "slow relay"
+method = "relay"
+J_th = 0.8
+q7_dot = 0.15
 
 [[group]]
 label = "relay"
@@ -64,18 +69,18 @@ def test_replays_equal_every_row(folder):
         assert diff == {}, (row.trajectory, row.setting, diff)
         assert rep.run.q.dtype == np.float64 and rep.traj.r.dtype == np.float64  # the sweep's dtype
     # The comparison is worth something only if the rows differ in outcome.
-    assert runs["completed"].nunique() == 2 and runs["jumps"].nunique() > 1
+    assert runs["clean"].nunique() == 2 and runs["jumps"].nunique() > 1 and runs["base_travel"].nunique() > 8
     # And it can fail: a row of another trajectory differs.
     _, diff = _inspect.compare(runs.iloc[0], reps[1].run.metrics)
     assert diff
 
 
-def test_inspect_writes_the_row_the_fixed_base_and_the_oracle(folder, capsys):
+def test_inspect_writes_the_row_and_the_oracle(folder, capsys):
     runs = pd.read_parquet(folder / "runs.parquet")
     row = runs[(runs.setting == 1) & ~runs.clean].iloc[0] if (~runs[runs.setting == 1].clean).any() \
         else runs[runs.setting == 1].iloc[0]
     i = int(row.trajectory)
-    assert _inspect.main([str(folder), "--trajectory", str(i), "--setting", "1"]) == 0
+    assert _inspect.main([str(folder), "--trajectory", str(i), "--setting", "1", "--no-fixed"]) == 0
     out = capsys.readouterr().out
     path = folder / "inspect" / f"seed_like-{i}-s1.rrd"
     assert "replay equals the row of runs.parquet in all" in out and str(path) in out
@@ -83,8 +88,9 @@ def test_inspect_writes_the_row_the_fixed_base_and_the_oracle(folder, capsys):
     for chunk in RrdReader(path).stream():
         store[chunk.entity_path].append(chunk)
     base = f"/inspect/seed_like-{i}/s1"
-    for who in ("relay", "fixed", "oracle"):
+    for who in ("relay", "oracle"):
         assert f"{base}/{who}/q" in store and f"{base}/{who}/info" in store
+    assert f"{base}/fixed/q" not in store  # --no-fixed
     assert f"{base}/relay/generator/J_plus" in store and f"{base}/oracle/generator/J_plus" not in store
     (doc,) = [c.to_record_batch().column("TextDocument:text").to_pylist()[-1][0] for c in store["/findings"]]
     assert doc.startswith(f"# Inspect: seed_like #{i}, setting 1 (relay)") and "equals the row" in doc
