@@ -8,9 +8,9 @@ kernel's computation, in the sweep's dtype — and writes a ``.rrd`` with the sa
 the worst-K replays of ``recording.rrd``: the row's method beside the fixed base on the
 same path (the pair view) and, where :func:`jaxik.oracle` exists, the oracle's plan
 replayed beside it. It then compares every metric column of the replay with the row in
-``runs.parquet`` and prints the comparison; the replay equals the row in float64 and, in
-float32, wherever XLA compiles the kernel's loops for the row as for the batch
-(tests/test_inspect.py).
+``runs.parquet`` and prints the comparison: the replay equals the row in float64; in
+float32 its integer, boolean and stop columns do and its real ones agree to rounding
+(see jaxik/_replay.py; tests/test_inspect.py).
 """
 
 from __future__ import annotations

@@ -8,12 +8,13 @@ speeds differ in the 5th digit, and a relay decision at a tie can flip), so a re
 through ``simulate`` is not the row the runs table describes. :func:`replay_rows` runs
 the same per-sample step (:func:`jaxik._step.step`) with the same path draw, pose
 evaluation, time ``k·dt``, start state and end-of-run ``finish`` as the kernel, and keeps
-every step's output: its metrics equal the row's in ``runs.parquet`` in float64
-(tests/test_inspect.py checks every metric column of every row of a small sweep) and, in
-float32, where XLA compiles the loop for the padded rows as it did for the batch (every
-row of a sweep with full 8-row device tiles; 35 of 36 rows of one with ragged 9-row tiles,
-one peak joint speed off in the 7th digit; with 1 row per call instead of 8, 15 of 16 rows
-differed). One compile per
+every step's output. Its metrics equal the row's in ``runs.parquet`` in float64
+(tests/test_inspect.py checks every metric column of every row of a small sweep). In
+float32 XLA may compile the loop for the padded rows differently from the batch's: the
+integer, boolean and stop columns were equal in every row checked, the real ones to
+rounding (every row of a sweep with full 8-row device tiles was exact; in 36 sampled rows
+of the default sweep 21 differed in one or two real columns, by <= 9e-5 relative; with 1
+row per call instead of 8, 15 of 16 rows of the small sweep differed). One compile per
 (method, steps, dt, dtype, number of rows), and of the path draw per family.
 """
 
