@@ -1,0 +1,84 @@
+"""Rows of a sweep re-run with full histories (the recording's worst-K pairs, ``inspect``).
+
+A row of the runs table is trajectory ``i`` of its family drawn from ``(seed, i)``, run
+for its own duration (path time + ``hold``, :func:`jaxik.row_steps`) under its setting.
+:func:`replay_rows` samples that path for exactly those steps in the sweep's dtype and
+runs :func:`jaxik.simulate` on it: the same per-sample step and metrics as the batch
+kernel (:mod:`jaxik._step`), so the replay's metrics are the row's. In float64 every
+metric column equals the row's (tests/test_inspect.py, every row of a small sweep). In
+float32 a pre-sampled trajectory and the kernel's in-loop path evaluation agree only to
+rounding, so real-valued columns may differ in their last digits (and a relay decision
+at an exact tie could flip); the integer, boolean and stop columns are the ones to
+compare there, and ``inspect`` lists every difference column by column.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _methods
+from ._params import Settings
+from ._simulate import Run
+from ._trajectory import Trajectory
+
+
+class Replay(NamedTuple):
+    """One replayed row: the desired poses, the run with full histories, the method's extra metrics."""
+
+    traj: Trajectory
+    run: Run
+    extras: dict
+
+
+def replay_rows(family, seed: int, ids: Sequence[int], settings: Sequence[Settings], *, steps: int, dt: float,
+                dtype: str, hold: float | None = None) -> list[Replay]:
+    """Rows ``(trajectory ids[i], settings[i])`` of ``family`` with full histories.
+
+    Args:
+        family: a family object (``Sweep.families[j]``) or name.
+        seed: the sweep's seed.
+        ids: trajectory ids, one per row.
+        settings: one :class:`jaxik.Settings` per row (any per-sample method).
+        steps, dt, dtype, hold: the sweep's (``hold``: the run-level key; None: every
+            row runs all ``steps``, as :func:`jaxik.run_batch` with ``hold=None``).
+
+    Returns one :class:`Replay` per row, in order; ``run.metrics`` are that row's metrics.
+    """
+    from ._batch import _resolve_dtype, _resolve_family, row_steps, sample_paths
+    from ._simulate import simulate
+
+    fam = _resolve_family(family)
+    dtype_name = _resolve_dtype(dtype)
+    ids, settings = list(ids), list(settings)
+    if len(ids) != len(settings):
+        raise ValueError(f"replay_rows: {len(ids)} ids but {len(settings)} settings")
+    for s in settings:
+        if not _methods.get(s.method).is_step:
+            raise ValueError(f"method {s.method!r} is a whole-path solver: its rows have no per-step history")
+    out: list[Replay] = []
+    with jax.enable_x64(dtype_name == "float64"):
+        for i, st in zip(ids, settings):
+            speed = float(np.asarray(st.tool_speed))
+            n = int(row_steps(fam, seed, [int(i)], steps, dt, speed, hold, dtype_name)[0])
+            traj = sample_paths(fam, seed, [int(i)], n, dt, speed=speed, dtype=dtype_name)[0]
+            out.append(Replay(traj, simulate(traj, st), {}))
+    return out
+
+
+def plan_run(traj: Trajectory, settings: Settings, plan) -> Run:
+    """A q7 plan (e.g. :attr:`jaxik.oracle`'s ``q7``) followed along ``traj`` with full
+    histories: the oracle's plan follower (:func:`jaxik._oracle.plan_update`) through
+    :func:`jaxik.simulate`, i.e. the shared step and metrics every method is scored by."""
+    import dataclasses
+
+    from ._oracle import plan_init
+    from ._simulate import simulate
+
+    dtype = np.asarray(traj.r).dtype
+    st = dataclasses.replace(settings, method="oracle", params=None)
+    return simulate(traj, st, state0=plan_init(jnp.asarray(plan, dtype), dtype))
