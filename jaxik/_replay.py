@@ -65,8 +65,11 @@ def replay_rows(family, seed: int, ids: Sequence[int], settings: Sequence[Settin
         for i, st in zip(ids, settings):
             speed = float(np.asarray(st.tool_speed))
             n = int(row_steps(fam, seed, [int(i)], steps, dt, speed, hold, dtype_name)[0])
-            traj = sample_paths(fam, seed, [int(i)], n, dt, speed=speed, dtype=dtype_name)[0]
-            out.append(Replay(traj, simulate(traj, st), {}))
+            # Sampled for all steps and run for the row's own n: one compile per method.
+            full = sample_paths(fam, seed, [int(i)], steps, dt, speed=speed, dtype=dtype_name)[0]
+            run = simulate(full, st, steps=n)
+            traj = full[: max(n, 2)]
+            out.append(Replay(traj, run, {}))
     return out
 
 

@@ -54,17 +54,24 @@ class Run(NamedTuple):
 
 
 @jax.jit
-def _simulate(traj: Trajectory, settings: Settings, q7_0, state0=None) -> Run:
+def _simulate(traj: Trajectory, settings: Settings, q7_0, state0=None, last=None) -> Run:
     dtype = traj.r.dtype
     dt = traj.t[1] - traj.t[0]
     s_all = traj.arc_length.astype(dtype)
     T = traj.t.shape[0]
+    # ``last`` (traced): the run ends at step ``last`` (a batch row's own duration,
+    # jaxik.row_steps); later steps leave the carry as it was, as in the batch kernel, and
+    # one compiled program serves every length.
+    end = T - 1 if last is None else last
 
     def body(c, xs):
         carry, last_q = c
         r, a, b, s, t, k = xs
-        carry, out, smp = _step.step(carry, Pose(r, a, b), s, t, k, settings, dt)
-        last_q = jnp.where(out.emitted, out.q, last_q)
+        new, out, smp = _step.step(carry, Pose(r, a, b), s, t, k, settings, dt)
+        if last is not None:
+            new = jax.tree.map(lambda x, y: jnp.where(k <= end, x, y), new, carry)
+        carry = new
+        last_q = jnp.where(out.emitted & (k <= end), out.q, last_q)
         hist = (last_q, out, smp)
         return (carry, last_q), hist
 
@@ -75,7 +82,7 @@ def _simulate(traj: Trajectory, settings: Settings, q7_0, state0=None) -> Run:
     # q7 after a stop holds its last emitted value.
     last_k = jnp.maximum(carry.metrics.n_emitted - 1, 0)
     q7_hist = jnp.where(out.stopped & ~out.emitted, out.q7[last_k], out.q7)
-    metrics = _step.finish(carry, s_all[-1], traj.t[-1], dt, settings)
+    metrics = _step.finish(carry, s_all[end], traj.t[end], dt, settings)
     return Run(
         t=traj.t, q=q_hist, q7=q7_hist, J=out.J, J_total=out.J_total, J_plus=out.J_plus,
         J_minus=out.J_minus, direction=out.direction, reachable=out.reachable,
@@ -112,6 +119,7 @@ def simulate(
     *,
     arm: ArmParams | None = None,
     state0=None,
+    steps: int | None = None,
 ) -> Run:
     """Run one setting's method along one trajectory, with full histories.
 
@@ -129,6 +137,9 @@ def simulate(
             oracle's plan follower, :func:`jaxik._oracle.plan_init`). For a whole-path
             solver with a replay step (``oracle``) it defaults to solving ``traj`` first
             (``replay_init``, :func:`jaxik.oracle`), so ``simulate`` replays the recovered plan.
+        steps: run only the first ``steps`` steps of ``traj`` (a batch row's own length,
+            :func:`jaxik.row_steps`); the histories are cut to them. Every ``steps`` of a
+            trajectory shape shares one compiled program.
 
     Returns:
         A :class:`Run` with full histories and summary ``metrics``.
@@ -172,4 +183,11 @@ def simulate(
         if q7_0 != 0.0:
             raise ValueError(f"simulate: method {settings.method!r} starts at q7 = 0 (its grid), got q7_0 = {q7_0!r}")
         state0 = method.replay_init(traj, settings)
-    return _simulate(traj, settings, jnp.asarray(q7_0, dtype), state0)
+    if steps is None:
+        return _simulate(traj, settings, jnp.asarray(q7_0, dtype), state0)
+    T = int(np.shape(traj.t)[0])
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or not 1 <= steps <= T:
+        raise ValueError(f"steps must be an integer in [1, {T}] (the trajectory's length), got {steps!r}")
+    run = _simulate(traj, settings, jnp.asarray(q7_0, dtype), state0, jnp.asarray(int(steps) - 1, jnp.int32))
+    cut = {f: getattr(run, f)[: int(steps)] for f in run._fields if f != "metrics"}
+    return run._replace(**cut)

@@ -112,3 +112,20 @@ def test_inspect_refuses_bad_folders(folder, tmp_path, capsys):
         _inspect.inspect_row(folder, 0, 2)
     with pytest.raises(_inspect.InspectError, match="--family 'spline'"):
         _inspect.inspect_row(folder, 0, 0, family="spline")
+
+
+def test_simulate_steps_equals_the_cut_trajectory():
+    # simulate(traj, st, steps=n) is the run of traj[:n] (one compiled program for every n).
+    with jax.enable_x64(True):
+        traj = jaxik.sample_paths("seed_like", 3, [1], 120, 0.04, dtype="float64")[0]
+        st = jaxik.Settings(gen=jaxik.GeneratorParams(J_th=0.8))
+        a = jaxik.simulate(traj, st, steps=77)
+        b = jaxik.simulate(traj[:77], st)
+        full = jaxik.simulate(traj, st)
+    assert a.t.shape == (77,) and a.q.shape == (77, 6) and a.J.shape == (77, 6)
+    for x, y in zip(jax.tree.leaves(a.metrics), jax.tree.leaves(b.metrics)):
+        np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(a.q7), np.asarray(b.q7))
+    assert float(full.metrics.stop_time) > float(a.metrics.stop_time)  # the cut is not a no-op
+    with pytest.raises(ValueError, match="steps must be an integer in \\[1, 120\\]"):
+        jaxik.simulate(traj, st, steps=121)
