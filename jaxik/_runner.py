@@ -344,11 +344,15 @@ def load_runs(out: FsPath) -> pd.DataFrame:
     """The columns of ``runs.parquet`` that the end of a run needs."""
     import pyarrow.parquet as pq
 
+    from . import _methods
     from ._stats import RATES, REALS, SPREADS
     from ._table import setting_columns
 
     names = set(pq.read_schema(out / "runs.parquet").names)
-    want = [*SUMMARY_COLUMNS, *setting_columns(), *RATES, *REALS, *SPREADS]
+    # The methods' own metric columns too (the oracle's feasible / J_star choose the
+    # recording's regret paths).
+    extra = [c for m in _methods.registered() for c in m.metrics]
+    want = [*SUMMARY_COLUMNS, *setting_columns(), *RATES, *REALS, *SPREADS, *extra]
     return pd.read_parquet(out / "runs.parquet", columns=[c for c in dict.fromkeys(want) if c in names])
 
 
@@ -438,22 +442,25 @@ def record(out: FsPath, sweep: Sweep, runs: pd.DataFrame, summary: pd.DataFrame,
     # Issue 9: the worst-regret paths (oracle-feasible, relay not clean), oracle plan beside relay.
     oracles = [s for s in sweep.build_settings() if s.method == "oracle"]
     if oracles:
-        from ._batch import row_steps, sample_paths
-        from ._simulate import simulate
-
-        def sample(family, i, st):
-            # The relay's row ran its own duration (path time + hold); the oracle's covers all steps.
-            fam = next(f for f in sweep.families if f.name == family)
-            speed = float(np.asarray(st.tool_speed))
-            n = sweep.steps if st.method == "oracle" else int(
-                row_steps(fam, sweep.seed, [i], sweep.steps, sweep.dt, speed, sweep.hold, sweep.dtype)[0])
-            return sample_paths(fam, sweep.seed, [i], n, sweep.dt, speed=speed, dtype=sweep.dtype)[0]
-
         import jax
 
-        with jax.enable_x64(sweep.dtype == "float64"):
-            extra, extra_pairs = rerun_log.regret_entries(rerun_log.regret_rows(runs, relay_i, sweep.worst), relay,
-                                                          oracles[0], sample, simulate)
+        from ._batch import sample_paths
+        from ._replay import replay_rows
+        from ._simulate import simulate
+
+        def replay(family, i, st):
+            fam = next(f for f in sweep.families if f.name == family)
+            if st.method != "oracle":  # the row's own duration, as every replayed row
+                r = replay_rows(fam, sweep.seed, [i], [st], steps=sweep.steps, dt=sweep.dt, dtype=sweep.dtype,
+                                hold=sweep.hold)[0]
+                return r.traj, r.run
+            with jax.enable_x64(sweep.dtype == "float64"):  # a whole-path solver covers all steps
+                traj = sample_paths(fam, sweep.seed, [i], sweep.steps, sweep.dt,
+                                    speed=float(np.asarray(st.tool_speed)), dtype=sweep.dtype)[0]
+                return traj, simulate(traj, st)
+
+        extra, extra_pairs = rerun_log.regret_entries(rerun_log.regret_rows(runs, relay_i, sweep.worst), relay,
+                                                      oracles[0], replay)
         trajs += extra
         pairs += extra_pairs
     if paper_runs is not None:

@@ -799,16 +799,15 @@ def regret_rows(runs, relay_setting: int, k: int):
     return both.sort_values(["J_star", "family", "trajectory"]).head(k).reset_index(drop=True)
 
 
-def regret_entries(rows, relay, oracle_settings, sample, simulate):
+def regret_entries(rows, relay, oracle_settings, replay):
     """``(trajectories, pairs)`` for :func:`write_recording`: each regret path with the
     oracle's plan (``simulate`` of an ``oracle`` setting replays it through the shared
-    step) beside the relay's motion. ``sample(family, trajectory, settings) -> Trajectory``."""
+    step) beside the relay's motion. ``replay(family, trajectory, settings) -> (Trajectory, Run)``."""
     trajs, pairs = [], []
     for rank, row in enumerate(rows.itertuples()):
         base = f"regret/{rank + 1}-{row.family}-{row.trajectory}"
         for name, st in (("oracle", oracle_settings), ("relay", relay)):
-            traj = sample(row.family, int(row.trajectory), st)
-            run = simulate(traj, st)
+            traj, run = replay(row.family, int(row.trajectory), st)
             label = f"{row.family} #{row.trajectory} ({name}), regret rank {rank + 1}, J* = {row.J_star:.3f}"
             trajs.append((f"{base}/{name}", run, traj, st.arm, float(np.asarray(st.gen.J_th)), label))
         pairs.append((f"{base}/oracle", f"{base}/relay",

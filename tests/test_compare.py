@@ -111,3 +111,14 @@ def test_regret_rows_for_the_recording():
     rows = rerun_log.regret_rows(runs, relay_setting=1, k=2)
     assert rows["trajectory"].tolist() == [5, 3] and rows["J_star"].tolist() == [0.6, 0.8]
     assert rerun_log.regret_rows(runs[runs["method"] != "oracle"], 1, 2).empty
+
+
+def test_the_end_of_a_run_loads_the_methods_own_columns(tmp_path):
+    # The recording picks its regret paths from the oracle's columns of the loaded table.
+    from jaxik import _runner
+
+    pd.DataFrame({"family": ["seed_like"], "setting": [0], "trajectory": [0], "feasible": [1.0],
+                  "J_star": [0.7], "blocking": ["none"], "not_a_column_jaxik_writes": [1]}
+                 ).to_parquet(tmp_path / "runs.parquet")
+    got = _runner.load_runs(tmp_path)
+    assert {"feasible", "J_star", "blocking"} <= set(got) and "not_a_column_jaxik_writes" not in got
