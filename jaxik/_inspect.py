@@ -138,7 +138,7 @@ def inspect_row(folder, trajectory: int, setting: int, *, family: str | None = N
     # float64: real columns to 1e-12 (the replay samples the path before the loop, the
     # kernel evaluates it inside: the last ulp may differ); float32: every difference shown.
     tol = 1e-12 if sweep.dtype == "float64" else 0.0
-    replayed, diff = compare(row, reps[0].run.metrics, reps[0].extras, rtol=tol, atol=tol)
+    replayed, diff = compare(row, reps[0].run.metrics, rtol=tol, atol=tol)
 
     pairs = [(prefixes[1], prefixes[0], f"{tag} vs the fixed base")] if len(prefixes) > 1 else []
     summary_md = _summary_md(tag, folder, sweep, row, replayed, diff)

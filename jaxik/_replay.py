@@ -28,11 +28,10 @@ from ._trajectory import Trajectory
 
 
 class Replay(NamedTuple):
-    """One replayed row: the desired poses, the run with full histories, the method's extra metrics."""
+    """One replayed row: the desired poses and the run with full histories."""
 
     traj: Trajectory
     run: Run
-    extras: dict
 
 
 def replay_rows(family, seed: int, ids: Sequence[int], settings: Sequence[Settings], *, steps: int, dt: float,
@@ -69,7 +68,7 @@ def replay_rows(family, seed: int, ids: Sequence[int], settings: Sequence[Settin
             full = sample_paths(fam, seed, [int(i)], steps, dt, speed=speed, dtype=dtype_name)[0]
             run = simulate(full, st, steps=n)
             traj = full[: max(n, 2)]
-            out.append(Replay(traj, run, {}))
+            out.append(Replay(traj, run))
     return out
 
 

@@ -67,7 +67,7 @@ def test_replays_equal_every_row(folder):
     for (_, row), rep in zip(runs.iterrows(), reps):
         # Real columns to 1e-12 (a sampled trajectory and the kernel's in-loop path
         # evaluation round differently in the last ulp); every other column exactly.
-        replayed, diff = _inspect.compare(row, rep.run.metrics, rep.extras, rtol=1e-12, atol=1e-12)
+        replayed, diff = _inspect.compare(row, rep.run.metrics, rtol=1e-12, atol=1e-12)
         assert len(replayed) == n_cols > 80  # every metric column of the runs table
         assert diff == {}, (row.trajectory, row.setting, diff)
         assert rep.run.q.dtype == np.float64 and rep.traj.r.dtype == np.float64  # the sweep's dtype
