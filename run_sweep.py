@@ -82,6 +82,7 @@ def main(argv=None) -> int:
     except user_errors as e:
         return fail(e)
     R.use_compile_cache(os.environ.get("JAXIK_CACHE"))
+    R.use_fast_compile(sweep)
     try:  # platform, CPU devices and the multi-process runtime, then JAX's backends
         group = dist.start(args.coordinator, args.num_processes, args.process_id, args.distributed,
                            args.connect_timeout, device=args.device)

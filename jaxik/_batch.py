@@ -23,6 +23,7 @@ CPUs with different vector units, nor for another ``TILE``.
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import math
 import os
@@ -234,22 +235,20 @@ def _hold(hold) -> float:
 
 
 @functools.lru_cache(maxsize=64)
-def _chunk_runner(family, method: _methods.Method, steps: int, dt: float, dtype_name: str, unroll: int,
+def _chunk_runner(method: _methods.Method, steps: int, dt: float, dtype_name: str, unroll: int,
                   devices: tuple, static: tuple = ()):
-    """A jitted function of (trajectory ids, setting indices, settings table, seed) for one
-    method (keyed by the registry entry itself, so a re-registered name compiles anew),
-    on one fixed shape: ``TILE`` rows per device."""
-    dtype = jnp.dtype(dtype_name)
+    """A jitted function of (paths, setting indices, settings table, hold) for one method
+    (keyed by the registry entry itself, so a re-registered name compiles anew), on one
+    fixed shape: ``TILE`` rows per device. The paths come from :func:`_draw` (one program
+    for every method, the replays and the report)."""
     mesh = jax.sharding.Mesh(np.asarray(devices), ("rows",))
 
-    def local(ids, sidx, table, seed, hold):
-        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(ids.astype(jnp.uint32))
-        paths = jax.vmap(lambda k: family.sample(k, dtype))(keys)
+    def local(paths, sidx, table, hold):
         settings = jax.tree.map(lambda x: x[sidx], table)
         return _pair_run(paths, settings, steps, dt, unroll, hold, static)
 
     sharded = jax.shard_map(
-        local, mesh=mesh, in_specs=(P("rows"), P("rows"), P(), P(), P()), out_specs=P("rows"), check_vma=False
+        local, mesh=mesh, in_specs=(P("rows"), P("rows"), P(), P()), out_specs=P("rows"), check_vma=False
     )
     rows = NamedSharding(mesh, P("rows"))
     return jax.jit(sharded), rows, len(devices)
@@ -333,18 +332,22 @@ def run_chunk(
     setting = rows // plan.n_paths
     extra_names = list(dict.fromkeys(n for g in groups for n in _methods.get(g.method).metrics))
     pieces: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
-    for g in groups:
+    # Each trajectory of the chunk drawn once (its settings share it), on the one draw
+    # program; the kernels take the drawn paths.
+    traj_ids, where = np.unique(rows % plan.n_paths, return_inverse=True)
+    drawn = _draw(family, seed, traj_ids, dtype_name)
+
+    def one_group(g):
         local = np.full(_total_settings(groups), -1)
         local[g.index] = np.arange(len(g.index))
         mine = np.flatnonzero(local[setting] >= 0)
         if mine.size == 0:
-            continue
+            return None
         method = _methods.get(g.method)
         static = ()
         if method.prepare is not None:
             static = tuple(sorted(method.prepare(g.table, float(dt)).items()))
-        runner, rows_sharding, n_dev = _chunk_runner(family, method, steps, float(dt), dtype_name,
-                                                     unroll, devices, static)
+        runner, rows_sharding, n_dev = _chunk_runner(method, steps, float(dt), dtype_name, unroll, devices, static)
         # Fixed tiles: every call computes exactly `tile` rows per device, whatever the
         # chunk size and the device count, so every row goes through the same compiled
         # code on the same shapes and computes bit-identically wherever it falls (XLA's
@@ -352,17 +355,16 @@ def run_chunk(
         r = rows[mine]
         per_call = (tile or (TILE if method.is_step else SOLVER_TILE)) * n_dev
         size = math.ceil(r.size / per_call) * per_call
-        pad = np.concatenate([r, np.full(size - r.size, r[-1])])
+        pos = np.concatenate([mine, np.full(size - r.size, mine[-1])])  # row positions in the chunk
         parts_m, parts_x = [], []
         with jax.enable_x64(dtype_name == "float64"):
             table = cast_floats(g.table, jnp.dtype(dtype_name))
-            seed_arr = jnp.asarray(seed, jnp.uint32)
             hold_arr = jnp.asarray(hold, jnp.dtype(dtype_name))
             for lo in range(0, size, per_call):
-                piece = pad[lo:lo + per_call]
-                ids = jax.device_put((piece % plan.n_paths).astype(np.int32), rows_sharding)
-                sidx = jax.device_put(local[piece // plan.n_paths].astype(np.int32), rows_sharding)
-                pm, px = runner(ids, sidx, table, seed_arr, hold_arr)
+                at = pos[lo:lo + per_call]
+                paths = jax.device_put(jax.tree.map(lambda x: x[where[at]], drawn), rows_sharding)
+                sidx = jax.device_put(local[setting[at]].astype(np.int32), rows_sharding)
+                pm, px = runner(paths, sidx, table, hold_arr)
                 parts_m.append(pm)
                 parts_x.append(px)
             m = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[: r.size], *parts_m)
@@ -371,6 +373,20 @@ def run_chunk(
             extra = method.columns(extra)
         cols = metrics_columns(m)
         cols.update({k: v for k, v in extra.items() if k in extra_names})
+        return mine, cols
+
+    # The methods' kernels run side by side: the first chunk compiles them at once (XLA
+    # compiles with the GIL released, one core each), which on 2 cores takes the
+    # compile-bound small sweeps from the sum of the compile times toward the largest.
+    if len(groups) > 1:
+        with concurrent.futures.ThreadPoolExecutor(len(groups)) as pool:
+            done = list(pool.map(one_group, groups))
+    else:
+        done = [one_group(g) for g in groups]
+    for res in done:
+        if res is None:
+            continue
+        mine, cols = res
         for k, v in cols.items():
             pieces.setdefault(k, []).append((mine, v))
     text = {n for g in groups for n in _methods.get(g.method).text}
@@ -547,11 +563,43 @@ def sample_family(family, seed: int, ids, dtype=None) -> Path:
     """The batched :class:`Path` of paths ``ids`` of ``family`` (a name or a family
     object) for ``seed``: ``family.sample(key_i, dtype)`` with ``key_i`` of ``(seed, i)``."""
     fam = _resolve_family(family)
-    dtype = jnp.dtype(_resolve_dtype(dtype))
+    dtype_name = _resolve_dtype(dtype)
     # ids and seed enter the PRNG as uint32: a value outside [0, 2**32) would silently
     # wrap into another trajectory's key.
-    keys = path_keys(int(check_uint32("seed", seed)), np.atleast_1d(check_uint32("ids", ids)))
-    return jax.vmap(lambda k: fam.sample(k, dtype))(keys)
+    ids = np.atleast_1d(check_uint32("ids", ids))
+    drawn = _draw(fam, int(check_uint32("seed", seed)), ids, dtype_name)
+    with jax.enable_x64(dtype_name == "float64"):
+        return jax.tree.map(jnp.asarray, drawn)
+
+
+def _draw(fam, seed: int, ids: np.ndarray, dtype_name: str) -> Path:
+    """Paths ``ids`` of ``fam`` as host arrays: drawn in tiles of TILE ids (the last one
+    padded) on one jitted program per (family, dtype), which the kernels, the replays and
+    the report's paths all use, so a path is the same numbers wherever it is drawn (and
+    one compile serves them all; an eager vmap compiled each op of a draw anew)."""
+    ids = np.asarray(ids).astype(np.uint32)
+    size = max(1, math.ceil(ids.size / TILE)) * TILE
+    padded = np.concatenate([ids, np.full(size - ids.size, ids[-1] if ids.size else 0, np.uint32)])
+    with jax.enable_x64(dtype_name == "float64"):
+        draw = _family_sampler(fam, dtype_name)
+        tiles = [draw(np.uint32(seed), padded[lo:lo + TILE]) for lo in range(0, size, TILE)]
+        return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[: ids.size], *tiles)
+
+
+@functools.lru_cache(maxsize=32)
+def _family_sampler(fam, dtype_name: str):
+    dtype = jnp.dtype(dtype_name)
+
+    def draw(seed, ids):
+        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(ids)
+        return jax.vmap(lambda k: fam.sample(k, dtype))(keys)
+
+    return jax.jit(draw)
+
+
+@functools.lru_cache(maxsize=32)
+def _last_steps(steps: int, dt: float):
+    return jax.jit(jax.vmap(lambda p, v, h: last_step(p, v, steps, dt, h), in_axes=(0, 0, None)))
 
 
 def row_steps(family, seed: int, ids, steps: int, dt: float, speed=Settings.tool_speed, hold=None,
@@ -568,6 +616,5 @@ def row_steps(family, seed: int, ids, steps: int, dt: float, speed=Settings.tool
         paths = sample_family(family, seed, ids, dtype_name)
         speed = jnp.broadcast_to(jnp.asarray(speed, dtype_name), ids.shape)
         # hold traced, as in the kernel (a folded constant could round differently).
-        k = jax.jit(jax.vmap(lambda p, v, h: last_step(p, v, steps, dt, h), in_axes=(0, 0, None)))(
-            paths, speed, jnp.asarray(hold, dtype_name))
+        k = _last_steps(int(steps), float(dt))(paths, speed, jnp.asarray(hold, dtype_name))
         return np.broadcast_to(np.asarray(k), ids.shape) + 1

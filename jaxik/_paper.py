@@ -273,6 +273,10 @@ def paper_path(dt: float = DT_DESIGN, dtype=None, speed: float = SPEED) -> Traje
         raise ValueError(f"paper_path: dt must be a finite number > 0, got {dt!r}") from None
     if not (math.isfinite(step) and step > 0):
         raise ValueError(f"paper_path: dt must be a finite number > 0, got {dt!r}")
-    total = _design()["total"]
-    steps = int(math.ceil(total / (v * step) - 1e-9)) + 1
-    return sample(paper_path_spec(dtype), steps, step, v)
+    return sample(paper_path_spec(dtype), paper_steps(step, v), step, v)
+
+
+def paper_steps(dt: float, speed: float) -> int:
+    """How many samples :func:`paper_path` takes at ``dt`` and ``speed``: ``t = 0`` to the
+    path's end."""
+    return int(math.ceil(_design()["total"] / (float(speed) * float(dt)) - 1e-9)) + 1

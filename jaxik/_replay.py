@@ -60,15 +60,20 @@ def replay_rows(family, seed: int, ids: Sequence[int], settings: Sequence[Settin
         if not _methods.get(s.method).is_step:
             raise ValueError(f"method {s.method!r} is a whole-path solver: its rows have no per-step history")
     out: list[Replay] = []
+    if not ids:
+        return out
     with jax.enable_x64(dtype_name == "float64"):
-        for i, st in zip(ids, settings):
-            speed = float(np.asarray(st.tool_speed))
-            n = int(row_steps(fam, seed, [int(i)], steps, dt, speed, hold, dtype_name)[0])
-            # Sampled for all steps and run for the row's own n: one compile per method.
-            full = sample_paths(fam, seed, [int(i)], steps, dt, speed=speed, dtype=dtype_name)[0]
-            run = simulate(full, st, steps=n)
-            traj = full[: max(n, 2)]
-            out.append(Replay(traj, run))
+        # All rows drawn and sampled at once (one program each), for all steps, then each
+        # run for its own n on one compiled simulate per method.
+        speeds = np.asarray([float(np.asarray(st.tool_speed)) for st in settings])
+        n_all = row_steps(fam, seed, ids, steps, dt, speeds, hold, dtype_name)
+        full = sample_paths(fam, seed, ids, steps, dt, speed=speeds, dtype=dtype_name)
+        host = jax.tree.map(np.asarray, full)
+        for j, st in enumerate(settings):
+            row = jax.tree.map(lambda x: x[j], host)
+            n = int(n_all[j])
+            run = simulate(row, st, steps=n)
+            out.append(Replay(jax.tree.map(lambda x: x[: max(n, 2)], row), run))
     return out
 
 

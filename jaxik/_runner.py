@@ -15,8 +15,10 @@ exactly one row per (family, setting, trajectory) before it replaces ``runs.parq
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -254,6 +256,7 @@ def environment() -> dict:
         "python": sys.version.split()[0], "platform": platform.platform(),
         "backend": jax.default_backend(), "devices": [str(d) for d in jax.local_devices()],
         "process_count": jax.process_count(), "git_commit": commit,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }
 
 
@@ -418,12 +421,33 @@ def replay_entries(sweep: Sweep, family: str, trajectories, settings, prefixes, 
 
 
 def record(out: FsPath, sweep: Sweep, runs: pd.DataFrame, summary: pd.DataFrame, findings_md: str | None,
-           paper_runs=None) -> FsPath:
-    """Re-run the worst trajectories (fixed base and relay, :func:`replay_entries`) and take
-    the seed's scenario, and write recording.rrd."""
+           paper_runs=None, replays=None) -> FsPath:
+    """Re-run the worst trajectories (fixed base and relay, :func:`recording_replays`, unless
+    given as ``replays``) and take the seed's scenario, and write recording.rrd."""
     from . import rerun_log
 
-    (fixed_i, fixed), (relay_i, relay) = reference_settings(sweep, summary)
+    trajs, pairs = recording_replays(sweep, runs, summary) if replays is None else replays
+    trajs, pairs = list(trajs), list(pairs)
+    (_, fixed), (_, relay) = reference_settings(sweep, summary)
+    if paper_runs is not None:
+        (traj, fr, rr_), arm, J_th = paper_runs
+        trajs.append(dict(prefix="seed/fixed", run=fr, traj=traj, arm=arm, J_th=J_th, method="fixed",
+                          label="seed's scenario, fixed base (fig. 6)", limits=drive_limits(fixed)))
+        trajs.append(dict(prefix="seed/relay", run=rr_, traj=traj, arm=arm, J_th=J_th, method="relay",
+                          label="seed's scenario, relay generator (fig. 8)", limits=drive_limits(relay)))
+        pairs.insert(0, ("seed/fixed", "seed/relay", "seed's scenario: fixed vs relay (figs. 6 and 8)"))
+    return rerun_log.write_recording(out / "recording.rrd", summary=summary, runs=runs, trajectories=trajs,
+                                     findings_md=findings_md, pairs=pairs,
+                                     recording_name=f"jaxik sweep {sweep.name}")
+
+
+def recording_replays(sweep: Sweep, runs: pd.DataFrame, summary: pd.DataFrame) -> tuple[list, list]:
+    """The recording's re-runs with full histories: the worst trajectories under the
+    fixed base and the relay (:func:`replay_entries`) and, with an oracle, the
+    worst-regret paths. Returns ``(entries, pairs)`` for :func:`record`."""
+    from . import rerun_log
+
+    (_, fixed), (relay_i, relay) = reference_settings(sweep, summary)
     trajs = []
     pairs = []
     worst = worst_rows(runs, relay_i, sweep.worst).reset_index(drop=True)
@@ -463,29 +487,28 @@ def record(out: FsPath, sweep: Sweep, runs: pd.DataFrame, summary: pd.DataFrame,
                                                       oracles[0], replay)
         trajs += extra
         pairs += extra_pairs
-    if paper_runs is not None:
-        (traj, fr, rr_), arm, J_th = paper_runs
-        trajs.append(dict(prefix="seed/fixed", run=fr, traj=traj, arm=arm, J_th=J_th, method="fixed",
-                          label="seed's scenario, fixed base (fig. 6)", limits=drive_limits(fixed)))
-        trajs.append(dict(prefix="seed/relay", run=rr_, traj=traj, arm=arm, J_th=J_th, method="relay",
-                          label="seed's scenario, relay generator (fig. 8)", limits=drive_limits(relay)))
-        pairs.insert(0, ("seed/fixed", "seed/relay", "seed's scenario: fixed vs relay (figs. 6 and 8)"))
-    return rerun_log.write_recording(out / "recording.rrd", summary=summary, runs=runs, trajectories=trajs,
-                                     findings_md=findings_md, pairs=pairs,
-                                     recording_name=f"jaxik sweep {sweep.name}")
+    return trajs, pairs
 
 
-def paper_scenario(summary: pd.DataFrame, *, dt: float, dtype: str, family: str | None = None):
+def paper_scenario(summary: pd.DataFrame, *, dt: float, dtype: str, family: str | None = None,
+                   steps: int | None = None):
     """The seed's scenario (``jaxik.paper_path``) at the sweep's ``dt``, dtype and each
     setting's tool speed, under the representative fixed and relay settings of
     ``family`` (default: ``"paper"`` if the sweep has it, else the first family):
     ``((traj, fixed run, relay run), arm, J_th)``. ``python -m reports`` and
-    ``jaxik.run_sweep`` both call it."""
+    ``jaxik.run_sweep`` both call it.
+
+    ``steps`` (the sweep's): the path is sampled on at least that many points and run
+    for its own length (``simulate(..., steps=n)``), so it shares the compiled program of
+    the recording's replays instead of compiling one of its own per method; the runs and
+    the returned trajectory are the path's own ``n`` steps either way."""
     import dataclasses
 
     import jax
+    import jax.numpy as jnp
 
-    from ._paper import paper_path
+    from ._paper import paper_path_spec, paper_steps
+    from ._paths import sample
     from ._params import Settings
     from ._select import reference_pair
     from ._simulate import simulate
@@ -502,9 +525,16 @@ def paper_scenario(summary: pd.DataFrame, *, dt: float, dtype: str, family: str 
         relay = dataclasses.replace(fixed, method="relay")
     runs = []
     with jax.enable_x64(dtype == "float64"):
+        sampled = {}
         for st in (fixed, relay):
-            traj = paper_path(dt=dt, speed=float(np.asarray(st.tool_speed)), dtype=dtype)
-            runs.append((traj, simulate(traj, st)))
+            speed = float(np.asarray(st.tool_speed))
+            if speed not in sampled:
+                n = paper_steps(dt, speed)
+                full = sample(paper_path_spec(dtype), max(n, int(steps or n)), dt, speed)
+                cut = full if full.t.shape[0] == n else jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[:n]), full)
+                sampled[speed] = n, full, cut
+            n, full, traj = sampled[speed]
+            runs.append((traj, simulate(full, st, steps=n)))
     (traj, fr), (_, rr_) = runs
     return (traj, fr, rr_), relay.arm, float(np.asarray(relay.gen.J_th))
 
@@ -594,6 +624,12 @@ def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, ove
             group.close()
 
 
+def _timed(f, *args, **kwargs):
+    """``(f(*args, **kwargs), seconds)``."""
+    t0 = time.perf_counter()
+    return f(*args, **kwargs), time.perf_counter() - t0
+
+
 def _run(sweep: Sweep, out: FsPath, group, *, resume, force, recording, report, paper, progress,
          max_rows, checked, stage=None) -> SweepResult:
     """``checked``: :func:`preflight` ran already (one process); else process 0 runs it here."""
@@ -630,7 +666,8 @@ def _run_claimed(sweep: Sweep, out: FsPath, group, prepare, *, recording, report
             progress(done[0], total)
 
     stats = compute(out, sweep, todo, progress=step)
-    stats["compile_s"] = compile_seconds() - compile0  # the kernels' compile, inside compute_s
+    # The kernels' compile, summed over the threads that compiled them side by side.
+    stats["compile_s"] = compile_seconds() - compile0
     group.done()
     result = SweepResult(out=out, sweep=sweep, process_id=group.process_id, stats=stats)
     if group.process_id != 0:
@@ -658,22 +695,33 @@ def _run_claimed(sweep: Sweep, out: FsPath, group, prepare, *, recording, report
     begin("summary.csv, summary.parquet")
     summary = summarize_runs(out, runs)  # computed once, passed on
     lap("summary_s")
+    # The re-runs with full histories (the seed's scenario, the recording's worst rows)
+    # in a second thread while this one draws the report: they compile and run simulate
+    # with the GIL mostly released, so on 2 cores they take little of the wall time.
+    sims = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="jaxik-replays")
+    paper_f = (sims.submit(_timed, paper_scenario, summary, dt=sweep.dt, dtype=sweep.dtype, steps=sweep.steps)
+               if paper and (report or recording) else None)
+    replays_f = sims.submit(_timed, recording_replays, sweep, runs, summary) if recording else None
+    sims.shutdown(wait=False)
     rep = None
     if report:
         import reports
 
-        # The same call as `python -m reports DIR` (the folder has meta.json: the seed's
-        # scenario is re-simulated unless meta.json says "paper": false), given the summary.
+        # The same report as `python -m reports DIR` (which re-simulates the seed's scenario
+        # unless meta.json says "paper": false), given the summary and the scenario.
         write_meta(out, sweep, {"paper": bool(paper)})
         begin("report.html, report.md and figures/")
-        rep = reports.build_report(out, summary=summary, simulate_paper=None if paper else False)
+        rep = reports.build_report(out, summary=summary, simulate_paper=None if paper else False,
+                                   paper_runs=(lambda: paper_f.result()[0][0][1:]) if paper_f else None)
         lap("report_s")
     if recording:
         begin("recording.rrd")
         scenario = None
-        if paper:
-            scenario = (rep or {}).get("paper") or paper_scenario(summary, dt=sweep.dt, dtype=sweep.dtype)
-        rrd = record(out, sweep, runs, summary, rep.get("findings_md") if rep else None, paper_runs=scenario)
+        if paper_f:
+            scenario, cost["paper_scenario_s"] = paper_f.result()
+        replays, cost["replays_s"] = replays_f.result()
+        rrd = record(out, sweep, runs, summary, rep.get("findings_md") if rep else None, paper_runs=scenario,
+                     replays=replays)
         lap("recording_s")
         stats = {**stats, "recording_bytes": rrd.stat().st_size}
     wall = time.perf_counter() - t_start
@@ -756,6 +804,32 @@ def default_out(sweep: Sweep, root="runs") -> FsPath:
     import datetime as _dt
 
     return _folder.default_out(sweep.name, root, suffix=f"-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}")
+
+
+# XLA CPU's older fusion pipeline, for float32 sweeps up to this many trajectory-steps
+# (trajectories x settings x families x steps). Measured on the 2-core CPU (2026-12-16,
+# relay f32 run_batch 4096 x 3000, 2 host devices; benchmarks/README.md): the kernel's first
+# call 5.9 against 7.8 s, peak memory 387 against 662 MB, the same rows (the default
+# sweep's 6000 x 122 columns bit-identical), but the warm step 11 % slower (6.7 against
+# 7.5 M/s): up to ~2e8 steps compiling dominates. Never for float64: there it computes a
+# wrong forward-mode tangent (the gradient resolver's slope, tests/test_gradient.py).
+LEGACY_FUSION_STEPS = 2e8
+LEGACY_FUSION = "--xla_cpu_use_fusion_emitters=false"
+
+
+def use_fast_compile(sweep: Sweep, env=os.environ) -> bool:
+    """Choose XLA CPU's legacy fusion for a small float32 sweep (see LEGACY_FUSION_STEPS),
+    through ``XLA_FLAGS`` before JAX starts its backends. A user's ``XLA_FLAGS`` that names
+    ``xla_cpu_use_fusion_emitters`` decides instead; returns whether the flag was added."""
+    from jax._src import xla_bridge
+
+    flags = env.get("XLA_FLAGS", "")
+    steps = sweep.trajectories * len(sweep.settings) * len(sweep.families) * sweep.steps
+    if ("xla_cpu_use_fusion_emitters" in flags or sweep.dtype != "float32" or steps > LEGACY_FUSION_STEPS
+            or xla_bridge.backends_are_initialized()):
+        return False
+    env["XLA_FLAGS"] = f"{flags} {LEGACY_FUSION}".strip()
+    return True
 
 
 def use_compile_cache(cache: str | None) -> None:

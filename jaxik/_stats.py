@@ -71,10 +71,11 @@ def wilson(k, n, z: float = Z95):
 
 
 def t_quantile(df: int, p: float = 0.975) -> float:
-    """The Student-t quantile ``t_{p, df}`` (SciPy)."""
-    from scipy.stats import t
+    """The Student-t quantile ``t_{p, df}`` (SciPy's ``stdtrit``, which ``scipy.stats.t.ppf``
+    calls: the same numbers for a third of the import time)."""
+    from scipy.special import stdtrit
 
-    return float(t.ppf(p, df))
+    return float(stdtrit(df, p))
 
 
 def mean_interval(x, confidence: float = 0.95):

@@ -155,6 +155,9 @@ def events(run: Run, J_th: float | None = None) -> list[tuple[float, str, str]]:
     return [(float(tt), level, text) for _, _, tt, level, text in out]
 
 
+FK_BLOCK = 1024
+
+
 @functools.cache
 def _joint_points_fn():
     import jax
@@ -167,7 +170,13 @@ def _joint_points_fn():
 def _joint_points(
     q: Float[np.ndarray, "T 6"], q7: Float[np.ndarray, "T"], arm: ArmParams
 ) -> Float[np.ndarray, "T 5 3"]:
-    return np.asarray(_joint_points_fn()(q, q7, arm), np.float64)
+    # Padded to a whole number of FK_BLOCK rows: one compiled FK serves every run length.
+    n = len(q7)
+    size = max(1, math.ceil(n / FK_BLOCK)) * FK_BLOCK
+    qp = np.zeros((size, 6), q.dtype)
+    q7p = np.zeros(size, qp.dtype)
+    qp[:n], q7p[:n] = q, q7
+    return np.asarray(_joint_points_fn()(qp, q7p, arm), np.float64)[:n]
 
 
 def _metric(m: dict, key: str, default=math.nan):
@@ -310,9 +319,7 @@ def log_run(
     scene = _path(p, "scene")
     rec.log(scene, rr.ViewCoordinates.RIGHT_HAND_Z_DOWN, static=True)
     ks = _scene_index(end, dt)
-    # FK over the whole run (one compiled shape per run length), then the scene's samples.
-    q_all_steps = np.asarray(run.q, np.float64)
-    pts = _joint_points(q_all_steps, np.asarray(run.q7, np.float64), arm)[ks]
+    pts = _joint_points(np.asarray(run.q, np.float64)[ks], np.asarray(run.q7, np.float64)[ks], arm)
     ok = np.all(np.isfinite(pts), axis=(1, 2))  # NaN before anything was emitted
     if ok.any():
         tk = _time(t[ks][ok])
@@ -326,7 +333,7 @@ def log_run(
     seen = (np.cumsum(emitted) > 0)[:end][ks]  # the drives start on the first program
     if seen.any():
         qa = np.asarray(run.q_act, np.float64)
-        act = _joint_points(qa[:, :6], qa[:, 6], arm)[ks][seen]
+        act = _joint_points(qa[ks][:, :6], qa[ks][:, 6], arm)[seen]
         rec.log(_path(scene, "arm/drive"), rr.LineStrips3D.from_fields(colors=[(150, 150, 150, 160)], radii=[0.01]),
                 static=True)
         rec.send_columns(_path(scene, "arm/drive"), indexes=[_time(t[ks][seen])],

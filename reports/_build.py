@@ -119,7 +119,9 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
         run_dir: the sweep's output folder (or the path of its ``runs.parquet``).
         paper_runs: ``(fixed, relay)`` :class:`jaxik.Run` on the seed's scenario
             (``jaxik.paper_path()``), or a ``{"fixed", "relay"}`` mapping; shown as the
-            seed's figs. 6 and 8.
+            seed's figs. 6 and 8. Or a function returning one, called when that section
+            is built (``jaxik.run_sweep`` simulates the scenario meanwhile in another
+            thread); if it raises, the report says so and goes on.
         simulate_paper: without ``paper_runs``, re-simulate the seed's scenario with
             :func:`jaxik.simulate` (``None``: if the folder is a sweep's (``meta.json``) or
             the sweep includes the ``paper`` family).
@@ -149,7 +151,7 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
         if not out_dir.is_dir():
             raise ReportError(f"{out_dir}: no such directory")
         runs = check_runs(runs)
-    pair = _paper.as_pair(paper_runs)
+    pair = None if callable(paper_runs) else _paper.as_pair(paper_runs)
 
     # Issue 9: the oracle's rows are the yardstick of the comparison only; every other part
     # of the report (summary table, best setting, figures) reads the resolvers' rows.
@@ -192,7 +194,12 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
     lap("paths_s")
 
     scenario = None
-    if pair is None:
+    if callable(paper_runs):
+        try:
+            pair = _paper.as_pair(paper_runs())
+        except Exception as exc:  # noqa: BLE001 - the sweep's report must not be lost to it
+            notes.append(f"The seed's scenario could not be simulated ({type(exc).__name__}: {exc}).")
+    elif pair is None:
         # A sweep folder (meta.json, written by jaxik.run_sweep) or the paper family: the
         # same rule whoever builds the report, so run_sweep and `python -m reports` agree;
         # a sweep run without the scenario records so in meta.json ("paper": false).

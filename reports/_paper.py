@@ -148,9 +148,9 @@ def series(run):
 
 # ---------------------------------------------------------------- re-simulation from a sweep
 def sweep_meta(run_dir) -> dict:
-    """The sweep's ``dt`` and ``dtype`` from ``meta.json`` (written by ``jaxik.run_sweep``),
-    else the defaults."""
-    out = {"dt": DEFAULT_DT, "dtype": "float32"}
+    """The sweep's ``dt``, ``dtype`` and ``steps`` from ``meta.json`` (written by
+    ``jaxik.run_sweep``), else the defaults (``steps`` None)."""
+    out = {"dt": DEFAULT_DT, "dtype": "float32", "steps": None}
     try:
         data = json.loads((Path(run_dir) / "meta.json").read_text())
     except (OSError, ValueError):
@@ -160,6 +160,9 @@ def sweep_meta(run_dir) -> dict:
             out["dt"] = float(data["dt"])
         if data.get("dtype") in ("float32", "float64"):
             out["dtype"] = data["dtype"]
+        steps = data.get("steps")
+        if isinstance(steps, int) and not isinstance(steps, bool) and 2 <= steps <= 10**7:
+            out["steps"] = steps
     return out
 
 
@@ -181,4 +184,4 @@ def simulate_from_sweep(summ, run_dir):
     import jaxik
 
     meta = sweep_meta(run_dir)
-    return jaxik.sweeps.paper_scenario(summ, dt=meta["dt"], dtype=meta["dtype"]), None
+    return jaxik.sweeps.paper_scenario(summ, dt=meta["dt"], dtype=meta["dtype"], steps=meta["steps"]), None

@@ -58,17 +58,11 @@ def _run_facts(out_dir: Path, runs: pd.DataFrame) -> dict:
 
 
 def _sample(fam, seed: int, ids, dt: float, speed: float):
-    """``jaxik.sample_paths`` of ``ids`` at POINTS steps, in one jitted call: the family's
-    start redraw (IK on 32 candidates) compiles once instead of dispatching op by op
-    (measured 3.1 s against 4.9 s of CPU, cold)."""
-    import jax
-
+    """``jaxik.sample_paths`` of ``ids`` at POINTS steps, in float32: the paths are drawn
+    on the same compiled program as the recording's replays (``jaxik.paths.sample_family``)."""
     import jaxik
 
-    keys = jaxik.paths.path_keys(seed, np.asarray(ids))
-    speeds = np.full(len(ids), speed, np.float32)
-    return jax.jit(lambda k: jaxik.paths.sample(jax.vmap(lambda kk: fam.sample(kk, np.float32))(k), POINTS, dt,
-                                                speeds))(keys)
+    return jaxik.sample_paths(fam, seed, np.asarray(ids), POINTS, dt, speed=speed, dtype="float32")
 
 
 def paths_section(out_dir: Path, runs: pd.DataFrame):

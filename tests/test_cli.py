@@ -102,7 +102,9 @@ def test_meta_records_how_the_run_ran(finished):
     assert meta["started_at"] <= meta["completed_at"]
     assert meta["command"][1:3] == [str(out.parent / "tiny.toml"), "--out"]
     assert meta["git_dirty"] in (True, False, None)
-    assert 0 < meta["compile_s"] <= meta["compute_s"] and meta["total_compile_s"] >= meta["compile_s"]
+    # compile_s sums the compile time of the threads: the two methods' kernels (fixed,
+    # relay) compile side by side, each within compute_s.
+    assert 0 < meta["compile_s"] <= 2 * meta["compute_s"] and meta["total_compile_s"] >= meta["compile_s"]
     assert 100 < meta["peak_rss_mb"] < 10_000
     cost = meta["outputs"]
     stages = ("runs_parquet_s", "summary_s", "report_s", "recording_s")

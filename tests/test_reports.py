@@ -346,4 +346,4 @@ def test_paper_trajectory_follows_the_sweeps_dt_speed_and_dtype():
     total = float(jaxik.paper_path().arc_length[-1])  # the same path to its end
     assert s[-1] == pytest.approx(total, abs=1e-5) and len(t) == math.ceil(total / 0.01 - 1e-9) + 1
     meta = _paper.sweep_meta(Path("/nonexistent"))
-    assert meta == {"dt": 0.01, "dtype": "float32"}
+    assert meta == {"dt": 0.01, "dtype": "float32", "steps": None}
