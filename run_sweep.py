@@ -119,4 +119,10 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main()
+    # Every output file is written and closed, the recording's sink disconnected and the
+    # processes' group closed by now: skip the interpreter's teardown of JAX and XLA
+    # (~0.5 s measured at the end of the main job) and exit with the code.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

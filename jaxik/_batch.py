@@ -335,7 +335,8 @@ def run_chunk(
     # Each trajectory of the chunk drawn once (its settings share it), on the one draw
     # program; the kernels take the drawn paths.
     traj_ids, where = np.unique(rows % plan.n_paths, return_inverse=True)
-    drawn = _draw(family, seed, traj_ids, dtype_name)
+    pool = concurrent.futures.ThreadPoolExecutor(len(groups) + 1)
+    drawing = pool.submit(_draw, family, seed, traj_ids, dtype_name)
 
     def one_group(g):
         local = np.full(_total_settings(groups), -1)
@@ -360,6 +361,14 @@ def run_chunk(
         with jax.enable_x64(dtype_name == "float64"):
             table = cast_floats(g.table, jnp.dtype(dtype_name))
             hold_arr = jnp.asarray(hold, jnp.dtype(dtype_name))
+            if not drawing.done():  # compile the kernel from the paths' shapes meanwhile
+                shapes = jax.eval_shape(_family_sampler(family, dtype_name), np.uint32(0),
+                                        np.zeros(per_call, np.uint32))
+                spec = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=rows_sharding),
+                                    shapes)
+                sidx_spec = jax.ShapeDtypeStruct((per_call,), np.int32, sharding=rows_sharding)
+                runner.lower(spec, sidx_spec, table, hold_arr).compile()
+            drawn = drawing.result()
             for lo in range(0, size, per_call):
                 at = pos[lo:lo + per_call]
                 paths = jax.device_put(jax.tree.map(lambda x: x[where[at]], drawn), rows_sharding)
@@ -378,11 +387,8 @@ def run_chunk(
     # The methods' kernels run side by side: the first chunk compiles them at once (XLA
     # compiles with the GIL released, one core each), which on 2 cores takes the
     # compile-bound small sweeps from the sum of the compile times toward the largest.
-    if len(groups) > 1:
-        with concurrent.futures.ThreadPoolExecutor(len(groups)) as pool:
-            done = list(pool.map(one_group, groups))
-    else:
-        done = [one_group(g) for g in groups]
+    with pool:
+        done = list(pool.map(one_group, groups))
     for res in done:
         if res is None:
             continue

@@ -806,29 +806,34 @@ def default_out(sweep: Sweep, root="runs") -> FsPath:
     return _folder.default_out(sweep.name, root, suffix=f"-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}")
 
 
-# XLA CPU's older fusion pipeline, for float32 sweeps up to this many trajectory-steps
-# (trajectories x settings x families x steps). Measured on the 2-core CPU (2026-12-16,
-# relay f32 run_batch 4096 x 3000, 2 host devices; benchmarks/README.md): the kernel's first
-# call 5.9 against 7.8 s, peak memory 387 against 662 MB, the same rows (the default
-# sweep's 6000 x 122 columns bit-identical), but the warm step 11 % slower (6.7 against
-# 7.5 M/s): up to ~2e8 steps compiling dominates. Never for float64: there it computes a
-# wrong forward-mode tangent (the gradient resolver's slope, tests/test_gradient.py).
-LEGACY_FUSION_STEPS = 2e8
+# XLA CPU's older fusion pipeline, for float32 sweeps. Measured on the 2-core CPU
+# (2026-12-16, relay f32 run_batch 4096 x 3000, 2 host devices, four runs each): first
+# call 5.2-6.2 against 6.6-7.1 s, peak memory 390-395 against 609-618 MB, warm 6.9-7.8
+# against 7.0-7.5 M trajectory-steps/s, the same rows (the default sweep's 6000 x 122
+# columns bit-identical; the suite passes under it). Never for float64: there it computes
+# a wrong forward-mode tangent (the gradient resolver's slope, tests/test_gradient.py).
 LEGACY_FUSION = "--xla_cpu_use_fusion_emitters=false"
 
 
-def use_fast_compile(sweep: Sweep, env=os.environ) -> bool:
-    """Choose XLA CPU's legacy fusion for a small float32 sweep (see LEGACY_FUSION_STEPS),
-    through ``XLA_FLAGS`` before JAX starts its backends. A user's ``XLA_FLAGS`` that names
-    ``xla_cpu_use_fusion_emitters`` decides instead; returns whether the flag was added."""
+def fast_compile_flags(sweep: Sweep, flags: str) -> str:
+    """``XLA_FLAGS`` for ``sweep``: ``flags`` plus XLA CPU's legacy fusion for a float32
+    sweep, unless ``flags`` already names ``xla_cpu_use_fusion_emitters`` (the user's
+    choice wins)."""
+    if "xla_cpu_use_fusion_emitters" in flags or sweep.dtype != "float32":
+        return flags
+    return f"{flags} {LEGACY_FUSION}".strip()
+
+
+def use_fast_compile(sweep: Sweep) -> bool:
+    """Set :func:`fast_compile_flags` in ``XLA_FLAGS`` before JAX starts its backends (the
+    CLI's choice; meta.json records the flags). Returns whether it changed them."""
     from jax._src import xla_bridge
 
-    flags = env.get("XLA_FLAGS", "")
-    steps = sweep.trajectories * len(sweep.settings) * len(sweep.families) * sweep.steps
-    if ("xla_cpu_use_fusion_emitters" in flags or sweep.dtype != "float32" or steps > LEGACY_FUSION_STEPS
-            or xla_bridge.backends_are_initialized()):
+    flags = os.environ.get("XLA_FLAGS", "")
+    new = fast_compile_flags(sweep, flags)
+    if new == flags or xla_bridge.backends_are_initialized():
         return False
-    env["XLA_FLAGS"] = f"{flags} {LEGACY_FUSION}".strip()
+    os.environ["XLA_FLAGS"] = new
     return True
 
 

@@ -35,7 +35,9 @@ class FigureOut:
 def _png(fig: Figure) -> bytes:
     FigureCanvasAgg(fig)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI, bbox_inches="tight")
+    # Every figure has a constrained layout, which fits it already: bbox_inches="tight"
+    # drew each figure a second time (~15 % of the report's figure time).
+    fig.savefig(buf, format="png", dpi=DPI)
     return buf.getvalue()
 
 
@@ -81,7 +83,7 @@ def heatmaps(summ: pd.DataFrame, level: str = "clean") -> tuple[list[FigureOut],
         fig = Figure(figsize=(0.9 * len(vs) * ncol + 2.6, 0.75 * len(js) * nrow + 1.6), layout="constrained")
         axes = np.atleast_1d(fig.subplots(nrow, ncol, squeeze=False)).ravel()
         im = None
-        for ax, (title, sub) in zip(axes, facets):
+        for ax, (facet, sub) in zip(axes, facets):
             grid = np.full((len(js), len(vs)), np.nan)
             text = {}
             for i, j in enumerate(js):
@@ -102,7 +104,7 @@ def heatmaps(summ: pd.DataFrame, level: str = "clean") -> tuple[list[FigureOut],
             ax.set_yticks(range(len(js)), [fmt_param(j) for j in js])
             ax.set_xlabel(column_label("q7_dot"))
             ax.set_ylabel(column_label("J_th"))
-            ax.set_title(title, fontsize=9)
+            ax.set_title(facet, fontsize=9)
         for ax in axes[len(facets):]:
             ax.set_visible(False)
         fig.colorbar(im, ax=axes[: len(facets)].tolist(), label=f"{title} rate", shrink=0.9)

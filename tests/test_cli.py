@@ -102,9 +102,12 @@ def test_meta_records_how_the_run_ran(finished):
     assert meta["started_at"] <= meta["completed_at"]
     assert meta["command"][1:3] == [str(out.parent / "tiny.toml"), "--out"]
     assert meta["git_dirty"] in (True, False, None)
-    # compile_s sums the compile time of the threads: the two methods' kernels (fixed,
-    # relay) compile side by side, each within compute_s.
-    assert 0 < meta["compile_s"] <= 2 * meta["compute_s"] and meta["total_compile_s"] >= meta["compile_s"]
+    # A small float32 sweep: the CLI chose XLA CPU's legacy fusion (jaxik._runner.LEGACY_FUSION).
+    if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+        assert "--xla_cpu_use_fusion_emitters=false" in meta["xla_flags"].split()
+    # compile_s sums the compile time of the threads: the paths' draw program and the two
+    # methods' kernels (fixed, relay) compile side by side, each within compute_s.
+    assert 0 < meta["compile_s"] <= 3 * meta["compute_s"] and meta["total_compile_s"] >= meta["compile_s"]
     assert 100 < meta["peak_rss_mb"] < 10_000
     cost = meta["outputs"]
     stages = ("runs_parquet_s", "summary_s", "report_s", "recording_s")

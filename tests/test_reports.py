@@ -347,3 +347,25 @@ def test_paper_trajectory_follows_the_sweeps_dt_speed_and_dtype():
     assert s[-1] == pytest.approx(total, abs=1e-5) and len(t) == math.ceil(total / 0.01 - 1e-9) + 1
     meta = _paper.sweep_meta(Path("/nonexistent"))
     assert meta == {"dt": 0.01, "dtype": "float32", "steps": None}
+
+
+def test_paper_runs_as_a_function_called_for_its_section(sweep_dir, runs, paper_runs, tmp_path):
+    shutil.copy(sweep_dir / "runs.parquet", tmp_path / "runs.parquet")
+    calls = []
+    out = reports.build_report(tmp_path, paper_runs=lambda: calls.append(1) or paper_runs)
+    assert calls == [1] and {p.name for p in out["figures"]} >= {"paper_fixed.png", "paper_relay.png"}
+
+    def broken():
+        raise RuntimeError("no scenario")
+
+    out = reports.build_report(tmp_path, paper_runs=broken)
+    assert "The seed's scenario could not be simulated (RuntimeError: no scenario)." in out["notes"]
+    assert not {p.name for p in out["figures"]} & {"paper_fixed.png", "paper_relay.png"}
+
+
+def test_each_heatmap_names_its_level(sweep_dir, tmp_path):
+    # The facet loop once reused the level's title variable: the figures read " rate".
+    shutil.copy(sweep_dir / "runs.parquet", tmp_path / "runs.parquet")
+    md = reports.build_report(tmp_path, simulate_paper=False)["md"].read_text()
+    assert "Clean completion over J_th × q̇7*" in md and "Each cell: clean completion rate," in md
+    assert "Each cell:  rate" not in md and "![ over" not in md

@@ -125,3 +125,18 @@ def test_family_parameters_reach_the_paths():
     assert isinstance(fam, jaxik.Spline) and fam.waypoints == 3
     traj = jaxik.sample_paths(fam, 0, np.arange(4), 20, 0.01)
     assert (np.asarray(traj.r[..., 1]) >= 1.1 - 0.2).all()
+
+
+def test_the_cli_picks_legacy_fusion_only_for_float32_sweeps():
+    from jaxik._runner import LEGACY_FUSION, fast_compile_flags
+
+    f32 = parse_sweep("trajectories = 10\nsteps = 100\n[grid]\nmethod = [\"fixed\", \"relay\"]\n")
+    assert fast_compile_flags(f32, "") == LEGACY_FUSION
+    assert fast_compile_flags(f32, "--xla_force_host_platform_device_count=2") == \
+        f"--xla_force_host_platform_device_count=2 {LEGACY_FUSION}"
+    # The user's own choice wins, either way.
+    for mine in ("--xla_cpu_use_fusion_emitters=true", "--xla_cpu_use_fusion_emitters=false"):
+        assert fast_compile_flags(f32, mine) == mine
+    # Never for float64 (a wrong forward-mode tangent there, tests/test_gradient.py).
+    f64 = parse_sweep("trajectories = 10\nsteps = 100\ndtype = \"float64\"\n")
+    assert fast_compile_flags(f64, "") == "" and fast_compile_flags(f64, "-x") == "-x"
