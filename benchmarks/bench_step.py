@@ -268,7 +268,7 @@ def _device_name(jax):
 
 
 def _run_run_batch(cfg):
-    """kind = run_batch: the product entry point (in-kernel families, shard_map, DataFrame)."""
+    """kind = run_batch: the product entry point (drawn families, shard_map, DataFrame)."""
     jax = _setup_jax(cfg)
     for p in cfg.get("patches", []):
         PATCHES[p]()

@@ -2,10 +2,11 @@
 
 Layout (the one place where batching is applied): the per-sample step of
 :mod:`jaxik._step` is ``vmap``-ed over the rows of a tile, and looped over time with the
-batch inside the loop (time-major). Each row's path is generated from ``(seed,
-trajectory id)`` inside the kernel and evaluated at every step from its compact
-parameters, so no ``(T, B, ·)`` array ever exists and memory does not grow with the
-number of steps. Tiles are sharded over the local devices (one CPU device per core, or
+batch inside the loop (time-major). Each row's path is drawn from ``(seed, trajectory
+id)`` as compact parameters (:func:`_draw`: one jitted program, TILE ids at a time, shared
+with the replays and the report; once per trajectory of a chunk) and evaluated at every
+step inside the kernel, so no ``(T, B, ·)`` array ever exists and memory does not grow
+with the number of steps. Tiles are sharded over the local devices (one CPU device per core, or
 the GPUs) with ``shard_map``: rows never interact.
 
 Per tile and step, the relay's two J± probes run only if some row of the tile needs them
@@ -17,8 +18,12 @@ Reproducibility: every kernel call computes exactly :data:`TILE` rows per device
 whatever the chunk size, the number of devices or processes, so every row goes through
 the same compiled code on the same shapes and its metrics are bit-identical wherever it
 falls (tests/test_distributed.py checks chunk sizes × 1 and 2 devices × 1 and 2
-processes, every column). Not across dtypes, jax/XLA versions, platforms (CPU vs GPU) or
-CPUs with different vector units, nor for another ``TILE``.
+processes, every column). Not across dtypes, jax/XLA versions or flags, platforms (CPU
+vs GPU) or CPUs with different vector units, nor for another ``TILE``.
+
+The methods of a chunk run side by side in threads (XLA compiles and runs with the GIL
+released), and each kernel compiles from the drawn paths' shapes while the draw program
+compiles: on a small sweep the compile times overlap instead of adding up.
 """
 
 from __future__ import annotations
