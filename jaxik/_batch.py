@@ -43,7 +43,7 @@ from jax.sharding import NamedSharding, PartitionSpec as P
 from jaxtyping import Array, Int
 
 from . import _methods, _step
-from ._families import FAMILIES, family_from_name, path_keys
+from ._families import FAMILIES, family_from_name
 from ._metrics import Metrics
 from ._params import Settings, cast_floats
 from ._paths import Path, arc_length_at, evaluate, sample
@@ -572,7 +572,8 @@ def sample_paths(family, seed: int, ids, steps: int, dt: float, speed=Settings.t
 
 def sample_family(family, seed: int, ids, dtype=None) -> Path:
     """The batched :class:`Path` of paths ``ids`` of ``family`` (a name or a family
-    object) for ``seed``: ``family.sample(key_i, dtype)`` with ``key_i`` of ``(seed, i)``."""
+    object) for ``seed``: ``family.sample(key_i, dtype)`` with ``key_i`` of ``(seed, i)``
+    (``jaxik.paths.path_keys``), on the draw program that the batch kernel's rows use."""
     fam = _resolve_family(family)
     dtype_name = _resolve_dtype(dtype)
     # ids and seed enter the PRNG as uint32: a value outside [0, 2**32) would silently

@@ -666,7 +666,8 @@ def _run_claimed(sweep: Sweep, out: FsPath, group, prepare, *, recording, report
             progress(done[0], total)
 
     stats = compute(out, sweep, todo, progress=step)
-    # The kernels' compile, summed over the threads that compiled them side by side.
+    # The compile of the kernels and the paths' draw program, summed over the threads
+    # that compile them side by side (so it may exceed compute_s).
     stats["compile_s"] = compile_seconds() - compile0
     group.done()
     result = SweepResult(out=out, sweep=sweep, process_id=group.process_id, stats=stats)
@@ -697,7 +698,8 @@ def _run_claimed(sweep: Sweep, out: FsPath, group, prepare, *, recording, report
     lap("summary_s")
     # The re-runs with full histories (the seed's scenario, the recording's worst rows)
     # in a second thread while this one draws the report: they compile and run simulate
-    # with the GIL mostly released, so on 2 cores they take little of the wall time.
+    # with the GIL mostly released, so on 2 cores their ~6 s overlap the report's drawing
+    # (benchmarks/README.md, "The main job end to end").
     sims = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="jaxik-replays")
     paper_f = (sims.submit(_timed, paper_scenario, summary, dt=sweep.dt, dtype=sweep.dtype, steps=sweep.steps)
                if paper and (report or recording) else None)
