@@ -364,8 +364,11 @@ def run_chunk(
         pos = np.concatenate([mine, np.full(size - r.size, mine[-1])])  # row positions in the chunk
         parts_m, parts_x = [], []
         with jax.enable_x64(dtype_name == "float64"):
-            table = cast_floats(g.table, jnp.dtype(dtype_name))
-            hold_arr = jnp.asarray(hold, jnp.dtype(dtype_name))
+            # Host arrays (the table is NumPy): the jitted kernel takes them as they are,
+            # where jnp.asarray would compile a conversion per leaf shape.
+            table = jax.tree.map(lambda x: np.asarray(x, dtype_name) if np.issubdtype(np.asarray(x).dtype, np.floating)
+                                 else np.asarray(x), g.table)
+            hold_arr = np.asarray(hold, dtype_name)
             if not drawing.done():  # compile the kernel from the paths' shapes meanwhile
                 shapes = jax.eval_shape(_family_sampler(family, dtype_name), np.uint32(0),
                                         np.zeros(per_call, np.uint32))
@@ -581,7 +584,7 @@ def sample_family(family, seed: int, ids, dtype=None) -> Path:
     ids = np.atleast_1d(check_uint32("ids", ids))
     drawn = _draw(fam, int(check_uint32("seed", seed)), ids, dtype_name)
     with jax.enable_x64(dtype_name == "float64"):
-        return jax.tree.map(jnp.asarray, drawn)
+        return jax.tree.map(jax.device_put, drawn)
 
 
 def _draw(fam, seed: int, ids: np.ndarray, dtype_name: str) -> Path:
@@ -626,7 +629,7 @@ def row_steps(family, seed: int, ids, steps: int, dt: float, speed=Settings.tool
     ids = np.atleast_1d(np.asarray(ids))
     with jax.enable_x64(dtype_name == "float64"):
         paths = sample_family(family, seed, ids, dtype_name)
-        speed = jnp.broadcast_to(jnp.asarray(speed, dtype_name), ids.shape)
+        speed = np.broadcast_to(np.asarray(speed, dtype_name), ids.shape)
         # hold traced, as in the kernel (a folded constant could round differently).
-        k = _last_steps(int(steps), float(dt))(paths, speed, jnp.asarray(hold, dtype_name))
+        k = _last_steps(int(steps), float(dt))(paths, speed, np.asarray(hold, dtype_name))
         return np.broadcast_to(np.asarray(k), ids.shape) + 1

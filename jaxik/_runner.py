@@ -505,7 +505,6 @@ def paper_scenario(summary: pd.DataFrame, *, dt: float, dtype: str, family: str 
     import dataclasses
 
     import jax
-    import jax.numpy as jnp
 
     from ._paper import paper_path_spec, paper_steps
     from ._paths import sample
@@ -531,7 +530,7 @@ def paper_scenario(summary: pd.DataFrame, *, dt: float, dtype: str, family: str 
             if speed not in sampled:
                 n = paper_steps(dt, speed)
                 full = sample(paper_path_spec(dtype), max(n, int(steps or n)), dt, speed)
-                cut = full if full.t.shape[0] == n else jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[:n]), full)
+                cut = full if full.t.shape[0] == n else jax.tree.map(lambda x: jax.device_put(np.asarray(x)[:n]), full)
                 sampled[speed] = n, full, cut
             n, full, traj = sampled[speed]
             runs.append((traj, simulate(full, st, steps=n)))

@@ -189,6 +189,7 @@ def simulate(
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or not 1 <= steps <= T:
         raise ValueError(f"steps must be an integer in [1, {T}] (the trajectory's length), got {steps!r}")
     run = _simulate(traj, settings, jnp.asarray(q7_0, dtype), state0, jnp.asarray(int(steps) - 1, jnp.int32))
-    # Cut on the host: an eager slice of a device array compiles once per length.
-    cut = {f: jnp.asarray(np.asarray(getattr(run, f))[: int(steps)]) for f in run._fields if f != "metrics"}
+    # Cut on the host and put back (device_put: jnp.asarray of a host array compiles a
+    # conversion per shape, and an eager slice of a device array one per length).
+    cut = {f: jax.device_put(np.asarray(getattr(run, f))[: int(steps)]) for f in run._fields if f != "metrics"}
     return run._replace(**cut)
