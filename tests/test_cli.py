@@ -212,3 +212,39 @@ def test_bad_options_exit_2_in_one_line_naming_the_flag(main, tmp_path, capsys, 
     assert err.startswith(f"run_sweep.py: error: {fill(why)}"), err
     assert err.count("\n") == 1 and "Traceback" not in err
     assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_a_run_compiles_each_program_once(tmp_path, cache):
+    """The programs a run compiles, from JAX's own log ("Compiling jit(NAME)" is logged for
+    every compile, persistent-cache hits included): the paths' draw program and one kernel
+    per method while computing, then each method's simulate once for the seed's scenario
+    and every replay, and nothing per row (191 compiles once, 102 of them eager slices and
+    conversions; benchmarks/README.md, "The main job end to end")."""
+    import collections
+    import re
+
+    sweep = tmp_path / "tiny.toml"
+    sweep.write_text(SWEEP)
+    env = dict(os.environ, JAXIK_CACHE=str(cache), JAX_LOG_COMPILES="1")
+    p = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), str(sweep), "--out", str(tmp_path / "out")],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    lines = p.stderr.splitlines()
+    cut = next(i for i, line in enumerate(lines) if line.startswith("writing runs.parquet"))
+    phases = [collections.Counter(), collections.Counter()]
+    for i, line in enumerate(lines):
+        m = re.search(r"Compiling jit\(([^)]*)\)", line)
+        if m:
+            phases[i > cut][m.group(1)] += 1
+    compute, outputs = phases
+    assert compute["draw"] == 1 and compute["local"] == 2 and sum(compute.values()) <= 4, compute
+    # The seed's scenario shares the replays' two programs when it fits in the sweep's
+    # steps (the default sweep's 3001); this sweep's 300 steps of 0.02 s are shorter than
+    # the scenario, which then runs on its own length: two more. The report's paths
+    # (float32, like this sweep) reuse the draw program.
+    from jaxik._paper import paper_steps
+
+    fits = paper_steps(0.02, 0.3) <= 300
+    assert outputs["_simulate"] == (2 if fits else 4), outputs
+    assert outputs["draw"] == 0 and outputs["local"] == 0, outputs
+    assert outputs["dynamic_slice"] <= 1 and outputs["stage"] <= 2 and sum(outputs.values()) <= 24, outputs
