@@ -261,19 +261,19 @@ def paper_path(dt: float = DT_DESIGN, dtype=None, speed: float = SPEED) -> Traje
     The events listed in ``docs/paper_path.md`` are measured at ``dt = 0.01`` s and
     0.3 m/s (the path is tuned for them; see :data:`PAPER_EVENTS` for the named points).
     """
-    try:
-        v = float(speed)
-    except (TypeError, ValueError):
-        raise ValueError(f"paper_path: speed must be a finite number > 0, got {speed!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"paper_path: speed must be a finite number > 0, got {speed!r}")
-    try:
-        step = float(dt)
-    except (TypeError, ValueError):
-        raise ValueError(f"paper_path: dt must be a finite number > 0, got {dt!r}") from None
-    if not (math.isfinite(step) and step > 0):
-        raise ValueError(f"paper_path: dt must be a finite number > 0, got {dt!r}")
+    v, step = _positive("speed", speed), _positive("dt", dt)
     return sample(paper_path_spec(dtype), paper_steps(step, v), step, v)
+
+
+def _positive(name: str, value) -> float:
+    """``value`` as a finite float > 0, else ``ValueError`` naming :func:`paper_path`'s argument."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        x = math.nan
+    if not (math.isfinite(x) and x > 0):
+        raise ValueError(f"paper_path: {name} must be a finite number > 0, got {value!r}")
+    return x
 
 
 def paper_steps(dt: float, speed: float) -> int:

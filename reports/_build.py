@@ -17,7 +17,6 @@ from ._analysis import (
     findings as compute_findings,
     fmt_ci_short,
     fmt_pct,
-    fmt_rate,
     fmt_real,
     levels,
     summary_table,

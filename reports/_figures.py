@@ -16,7 +16,7 @@ from jaxik.table import column_label
 
 from jaxik.stats import DRIVE_SLACK, derived_columns
 
-from ._analysis import (RATE_NAMES, RATE_TITLES, STRICT_FIRST, best_setting, fmt_ci_short, fmt_param, levels,
+from ._analysis import (RATE_NAMES, RATE_TITLES, best_setting, fmt_ci_short, fmt_param, levels,
                         matched_fixed, reference_settings)
 
 MAX_FACETS = 6
