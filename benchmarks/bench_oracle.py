@@ -1,4 +1,4 @@
-"""Wall time and cell-evaluations/s of the feasibility oracle (``jaxik._oracle.oracle_batch``).
+"""Wall time and cell-evaluations/s of the feasibility oracle (``jaxik.methods._oracle.oracle_batch``).
 
     python benchmarks/bench_oracle.py                       # 512 seed_like paths x 3001 steps, default grid
     python benchmarks/bench_oracle.py --paths 32            # smaller run (extrapolate linearly in paths)
@@ -47,8 +47,8 @@ import numpy as np  # noqa: E402
 from jax.sharding import PartitionSpec as P  # noqa: E402
 
 import jaxik  # noqa: E402
-from jaxik import _oracle  # noqa: E402
-from jaxik._families import family_from_name  # noqa: E402
+from jaxik.methods import _oracle  # noqa: E402
+from jaxik.paths._families import family_from_name  # noqa: E402
 
 
 def main():
@@ -109,7 +109,8 @@ def main():
 
 def step_cost(batch: int = 2048, steps: int = 300, repeats: int = 3):
     """Relay (3 IK) vs gradient (1 IK + its tangent) step, vmapped over rows, scanned over time."""
-    from jaxik import _generator, _gradient
+    from jaxik.methods import _relay as _generator
+    from jaxik.methods import _gradient
 
     traj = jaxik.sample_paths("seed_like", 0, np.arange(batch), steps, 0.01)
     settings = jaxik.Settings()

@@ -41,7 +41,7 @@ def main(argv=None) -> int:
     import pandas as pd
 
     import jaxik
-    from jaxik import _runner as R
+    from jaxik.runs import _orchestrate as R
 
     sweep = jaxik.load_sweep(args.folder / "sweep.toml")
     runs = R.load_runs(args.folder)
@@ -73,7 +73,7 @@ def main(argv=None) -> int:
 
 
 def _record_to(out: Path, sweep, runs, summary, scenario):
-    from jaxik import _runner as R
+    from jaxik.runs import _orchestrate as R
 
     path = R.record(out.parent, sweep, runs, summary, "# Findings\n", paper_runs=scenario)
     return path if path == out else Path(path).replace(out)

@@ -53,16 +53,16 @@ def _setup_jax(cfg):
 
 def _patch_fast_trig():
     """Experiment: route jnp.sin/cos/hypot/arcsin/arccos/arctan2 and ``wrap`` of the core
-    modules through jaxik._fastmath (float32 polynomials; exact for float64)."""
+    modules through jaxik.core._fastmath (float32 polynomials; exact for float64)."""
     import types
 
     import jax.numpy as jnp
 
-    import jaxik._indicators as I
-    import jaxik._kinematics as K
-    import jaxik._metrics as M
-    import jaxik._paths as P
-    from jaxik import _fastmath as fm
+    import jaxik.core._indicators as I
+    import jaxik.core._kinematics as K
+    import jaxik.engine._metrics as M
+    import jaxik.paths._geometry as P
+    from jaxik.core import _fastmath as fm
 
     class FastJnp(types.ModuleType):
         def __getattr__(self, name):
@@ -80,22 +80,22 @@ def _patch_exact_math():
     """Experiment: the float32 IK with XLA's own atan2/acos/asin (no fast math)."""
     import jax.numpy as jnp
 
-    from jaxik import _fastmath as fm
+    from jaxik.core import _fastmath as fm
 
     fm.atan2, fm.arccos, fm.arcsin = jnp.arctan2, jnp.arccos, jnp.arcsin
 
 
 def _pair_metrics_batch_minor(paths, settings, steps, dt, unroll):
-    """Prototype of ``jaxik._batch._pair_metrics`` with the batch axis *last* in the
+    """Prototype of ``jaxik.engine._kernel._pair_metrics`` with the batch axis *last* in the
     carry and the settings (``vmap(..., in_axes=-1, out_axes=-1)``): a per-joint leaf is
     ``(6, B)``, not ``(B, 6)``, so no array of the loop has a size-6/7 minor axis. The
     per-sample code is unchanged."""
     import jax
     import jax.numpy as jnp
 
-    from jaxik import _step
-    from jaxik._params import cast_floats
-    from jaxik._paths import arc_length_at, evaluate
+    from jaxik.engine import _step
+    from jaxik.core._params import cast_floats
+    from jaxik.paths._geometry import arc_length_at, evaluate
 
     dtype = paths.orientation.a0.dtype
     settings = cast_floats(settings, dtype)
@@ -124,7 +124,7 @@ def _patch_batch_minor():
     """Experiment: the batch kernel with ``_pair_metrics_batch_minor``."""
     import jax
 
-    import jaxik._batch as Bt
+    import jaxik.engine._kernel as Bt
 
     Bt._pair_metrics = _pair_metrics_batch_minor
     Bt._pair_metrics_jit = jax.jit(_pair_metrics_batch_minor, static_argnums=(2, 3, 4))
@@ -142,7 +142,7 @@ def _batch(jax, B, dtype):
     import numpy as np
 
     import jaxik
-    from jaxik._params import cast_floats
+    from jaxik.core._params import cast_floats
 
     paths = jaxik.sample_family(jaxik.SeedLike(), SEED, np.arange(B), dtype)
     one = jaxik.Settings()
@@ -182,8 +182,8 @@ def _local_kernel(jax, B, T, dtype, unroll, layout, shard):
     """The engine's structure written out here: jit(scan(vmap(step))) or jit(vmap(scan(step)))."""
     import jax.numpy as jnp
 
-    from jaxik import _step
-    from jaxik._paths import arc_length_at, evaluate
+    from jaxik.engine import _step
+    from jaxik.paths._geometry import arc_length_at, evaluate
 
     dt = DT
 
@@ -377,7 +377,7 @@ def _run_prims(cfg):
     import jax.numpy as jnp
     import numpy as np
 
-    from jaxik import _fastmath as fm
+    from jaxik.core import _fastmath as fm
 
     n = cfg["N"]
     rng = np.random.default_rng(0)
@@ -490,10 +490,10 @@ def _scope_stages(jax):
     op names say which stage an op came from (profile only; numerics unchanged)."""
     import functools
 
-    import jaxik._generator as G
-    import jaxik._metrics as M
-    import jaxik._paths as Pa
-    import jaxik._step as S
+    import jaxik.methods._relay as G
+    import jaxik.engine._metrics as M
+    import jaxik.paths._geometry as Pa
+    import jaxik.engine._step as S
 
     def scoped(fn, tag):
         @functools.wraps(fn)
@@ -512,7 +512,7 @@ def _scope_stages(jax):
     M.update = scoped(M.update, "metric_update")
     S.metrics.update = M.update
     Pa.evaluate = scoped(Pa.evaluate, "path_eval")
-    import jaxik._batch as Bt
+    import jaxik.engine._kernel as Bt
 
     Bt.evaluate = Pa.evaluate
 

@@ -1,6 +1,6 @@
 """Throughput of ``run_batch`` against the tile size (rows per device per kernel call).
 
-Rows are reproducible because every kernel call has the same shape (``jaxik._batch.TILE``
+Rows are reproducible because every kernel call has the same shape (``jaxik.engine._kernel.TILE``
 rows per device, issue 10 item 10); this measures what that shape costs. One process,
 2 host devices, relay, float32, ``B`` rows × ``T`` steps, every row running all steps
 (``hold=None``); per tile: compile (first call), then the best of ``--repeats`` warm calls,
@@ -22,7 +22,7 @@ import jax
 jax.config.update("jax_num_cpu_devices", 2)
 
 import jaxik  # noqa: E402
-import jaxik._batch as B  # noqa: E402
+import jaxik.engine._kernel as B  # noqa: E402
 
 
 def main():

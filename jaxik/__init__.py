@@ -9,22 +9,26 @@ classes at the top level, and namespaces for the rest (``jaxik.paths``,
 names importable from ``jaxik`` are kept for older callers and may move.
 """
 
-from . import methods, paths, stats, sweeps, table
-from ._batch import BatchPlan, batch_metrics, iter_batch, run_batch, sample_paths, stack_settings, use_host_devices
-from ._families import Orientation, Paper, SeedLike, Spline, Workspace
-from ._batch import row_steps, sample_family
-from ._generator import STOP_REASONS, GeneratorOutput, GeneratorState, Pose
-from ._gradient import GradientParams, simulate_gradient
-from ._oracle import BLOCKING, OracleParams, OracleResult, oracle
-from ._generator import init as generator_init
-from ._generator import update as generator_update
-from ._indicators import combine as combine_indicators
-from ._indicators import indicators
-from ._kinematics import fk, ik, joint_points, wrap
-from ._metrics import Metrics
-from ._paper import PAPER_EVENTS, PaperPoint, paper_path, paper_path_spec
-from ._params import ArmParams, DriveParams, GeneratorParams, MetricParams, Settings
-from ._paths import (
+# The methods first: importing them registers the shipped ones (jaxik.methods.__init__).
+from jaxik import methods  # isort: skip
+from jaxik import outputs, paths, stats, sweeps, table
+from jaxik.batch._batch import BatchPlan, batch_metrics, iter_batch, run_batch, stack_settings
+from jaxik.core._program import STOP_REASONS, GeneratorOutput, Pose
+from jaxik.engine._devices import use_host_devices
+from jaxik.methods._relay import GeneratorState
+from jaxik.paths._draw import row_steps, sample_family, sample_paths
+from jaxik.paths._families import Orientation, Paper, SeedLike, Spline, Workspace
+from jaxik.methods._gradient import GradientParams, simulate_gradient
+from jaxik.methods._oracle import BLOCKING, OracleParams, OracleResult, oracle
+from jaxik.methods._relay import init as generator_init
+from jaxik.methods._relay import update as generator_update
+from jaxik.core._indicators import combine as combine_indicators
+from jaxik.core._indicators import indicators
+from jaxik.core._kinematics import fk, ik, joint_points, wrap
+from jaxik.engine._metrics import Metrics
+from jaxik.paths._paper import PAPER_EVENTS, PaperPoint, paper_path, paper_path_spec
+from jaxik.core._params import ArmParams, DriveParams, GeneratorParams, MetricParams, Settings
+from jaxik.paths._geometry import (
     Excursion,
     Path,
     PlanarPath,
@@ -35,12 +39,12 @@ from ._paths import (
     sample,
     spline_path,
 )
-from ._runner import RunError, SweepResult, run_sweep
-from ._schema import INDICATOR_NAMES
-from ._simulate import Run, simulate
-from ._stats import mean_interval, summarize, wilson
-from ._sweep import Sweep, SweepError, load_sweep, parse_sweep
-from ._trajectory import Trajectory
+from jaxik.runs._orchestrate import RunError, SweepResult, run_sweep
+from jaxik.core._schema import INDICATOR_NAMES
+from jaxik.engine._simulate import Run, simulate
+from jaxik.stats._stats import mean_interval, summarize, wilson
+from jaxik.runs._sweep import Sweep, SweepError, load_sweep, parse_sweep
+from jaxik.core._trajectory import Trajectory
 
 __all__ = [
     # verbs
@@ -55,11 +59,13 @@ __all__ = [
 ]
 
 
+
+
 def __getattr__(name):
     # ``jaxik.schema`` is imported on first use, so that ``python -m jaxik.schema`` (which
     # writes docs/settings.md) runs it as a fresh module.
     if name == "schema":
         import importlib
 
-        return importlib.import_module(".schema", __name__)
+        return importlib.import_module("jaxik.schema")
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

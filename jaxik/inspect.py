@@ -1,7 +1,7 @@
 """``python -m jaxik.inspect DIR --trajectory I --setting S``: re-run one row of a run
-folder into its own Rerun recording (:func:`jaxik._inspect.inspect_row`)."""
+folder into its own Rerun recording (:func:`jaxik.outputs._inspect.inspect_row`)."""
 
-from ._inspect import Inspection, InspectError, compare, inspect_row, main
+from jaxik.outputs._inspect import Inspection, InspectError, compare, inspect_row, main
 
 __all__ = ["Inspection", "InspectError", "compare", "inspect_row", "main"]
 

@@ -1,10 +1,15 @@
 """The parameter schema: every parameter declared once with :func:`param` on its field.
 
 ``python -m jaxik.schema`` prints ``docs/settings.md`` (generated from the declarations).
-See :mod:`jaxik._schema` for the mechanism and why it was chosen.
+See :mod:`jaxik.core._schema` for the mechanism and why it was chosen.
 """
 
-from ._schema import (
+import numpy as np
+
+from jaxik import methods
+from jaxik.core._params import DEFAULT_METHOD, Settings
+from jaxik.paths._families import FAMILIES, Orientation
+from jaxik.core._schema import (
     INDICATOR_NAMES,
     Range,
     Spec,
@@ -15,12 +20,60 @@ from ._schema import (
     label,
     leaves,
     param,
-    settings_markdown,
     specs,
 )
 
 __all__ = ["INDICATOR_NAMES", "Range", "Spec", "above", "check", "check_value", "closed", "label", "leaves",
            "param", "settings_markdown", "specs"]
+
+
+# ---------------------------------------------------------------- docs/settings.md
+def _cell(text: str) -> str:
+    return str(text).replace("|", "\\|")
+
+
+def _default_text(s: Spec) -> str:
+    d = s.default_value()
+    if s.kind == "method":
+        return DEFAULT_METHOD
+    if s.kind == "indicators":
+        return ", ".join(d)
+    if isinstance(d, float) and abs(d - np.pi / 2) < 1e-12:
+        return "π/2"
+    return repr(d) if isinstance(d, str) else str(d)
+
+
+def _table(rows) -> list[str]:
+    lines = ["| key | default | range | unit | meaning |", "|---|---|---|---|---|"]
+    for s in rows:
+        keys = ", ".join(f"`{k}`" for k in s.sweep_keys())
+        if s.kind == "method":
+            rng = ", ".join(methods.names())
+        else:
+            rng = s.range.text() if s.range is not None else ", ".join(map(str, s.choices))
+        lines.append(f"| {keys} | {_cell(_default_text(s))} | {rng} | {s.unit} | {_cell(s.doc)} |")
+    return lines
+
+
+def settings_markdown() -> str:
+    """The text of ``docs/settings.md``, generated from the declarations."""
+    out = ["# Setting keys", "",
+           "Generated from the parameter declarations (`python -m jaxik.schema > docs/settings.md`);",
+           "do not edit by hand. A sweep file may give every key below at the top level, in",
+           "`[settings]`, in a `[[group]]` or as a grid / random axis (numbers only).", "",
+           "## Settings", ""]
+    out += _table([s for _, s in leaves(Settings)])
+    for m in methods.registered():
+        out += ["", f"## Method `{m.name}`", "", m.doc.strip().splitlines()[0] if m.doc else ""]
+        if m.params is not None:
+            out += [""] + _table(specs(m.params))
+    for name, cls in FAMILIES.items():
+        rows = specs(cls)
+        out += ["", f"## Path family `{name}`", ""]
+        out += _table(rows) if rows else ["No parameters."]
+    out += ["", "## Orientation (`orientation` table of `seed_like`, `spline` and `workspace`; `workspace` defaults to probability 0.5)", ""] + _table(specs(Orientation))
+    return "\n".join(out) + "\n"
+
 
 if __name__ == "__main__":
     print(settings_markdown(), end="")

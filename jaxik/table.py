@@ -1,6 +1,6 @@
 """The runs table's vocabulary: setting columns (both directions) and metric columns."""
 
-from ._table import (
+from jaxik.batch._table import (
     INDICATORS,
     JOINTS6,
     JOINTS7,

@@ -7,9 +7,9 @@ step benchmark (the "vectorized NumPy" baseline) compare jaxik against it. It co
 ``reference_batch(paths, settings, steps, dt)`` computes the same end-of-run metrics as
 the JAX engine (:class:`jaxik.Metrics`, row ``i`` = path ``i`` under setting ``i``), but
 is written from the specification rather than from the JAX code: docs/method.md for the
-kinematics, the indicators and the relay rule, the docstrings of :mod:`jaxik._generator`
-(readings the paper leaves open) and :mod:`jaxik._metrics` (metric definitions), and of
-:mod:`jaxik._paths` (the meaning of the path fields). It is a Python loop over time with
+kinematics, the indicators and the relay rule, the docstrings of :mod:`jaxik.methods._relay`
+(readings the paper leaves open) and :mod:`jaxik.engine._metrics` (metric definitions), and of
+:mod:`jaxik.paths._geometry` (the meaning of the path fields). It is a Python loop over time with
 NumPy arrays over the batch, in float64. It serves two purposes: tests compare it with
 ``simulate``/``batch_metrics`` (exact for counts, 1e-9 for reals), and the benchmark
 uses it as the "vectorized NumPy" baseline.
@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._metrics import DRIVE_SLACK, Metrics
+from jaxik.engine._metrics import DRIVE_SLACK, Metrics
 
 PI = np.pi
 # docs/method.md, "Inverse kinematics: formula (2), read": |sin q5| below ~1e-12 is the third singular position (q4 = 0);
@@ -316,7 +316,7 @@ def reference_batch(paths, settings, steps: int, dt: float) -> dict[str, np.ndar
         J, Jp, Jm = Jtot
         qk, okk, Jk = q[0], ok[0], Jall[0]
 
-        # --- the relay (docs/method.md, "The q7 generator", steps 2-4; readings of jaxik._generator).
+        # --- the relay (docs/method.md, "The q7 generator", steps 2-4; readings of jaxik.methods._relay).
         live = ~stopped
         unreachable = live & ~okk
         decide = live & okk & enabled & (J > J_th)

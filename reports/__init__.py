@@ -10,7 +10,8 @@ import importlib
 
 # Resolved on first use, so that ``python -m reports`` can refuse a bad folder before
 # JAX and matplotlib are imported.
-_LAZY = {"build_report": "_build", "findings_markdown": "_build", "load_runs": "_load", "ReportError": "_load"}
+_LAZY = {"build_report": "_build", "findings_markdown": "_build", "load_runs": "_load", "ReportError": "_load",
+         "REPORT": "_output", "OUTPUTS": "_output", "Report": "_output"}
 __all__ = sorted(_LAZY)
 
 

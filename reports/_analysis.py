@@ -28,7 +28,7 @@ RATE_TITLES = {"clean": "clean completion", "completed": "completion", "jump": "
 # (docs/method.md, "Success levels"); only those the runs table has are shown.
 STRICT_FIRST = tuple(reversed(LEVELS))
 # Why a run misses the strictest level: the first level it fails and the reason, in the
-# order the levels are built (jaxik._metrics.finalize). One mode per run, so the shares
+# order the levels are built (jaxik.engine._metrics.finalize). One mode per run, so the shares
 # of the modes add up to the share of runs that are not drivable.
 FAILURE_MODES = ("dead end", "unreachable", "jump", "limit violation", "joint reversals",
                  "program speed over its drive", "contour error over contour_tol")

@@ -99,7 +99,7 @@ def check_runs(runs: pd.DataFrame, where: str = "runs table") -> pd.DataFrame:
             runs[col] = num.astype(bool)
     numeric = [c for c in REQUIRED if c not in BOOL_COLUMNS and c not in ("method", "stop_reason")]
     # A whole-path solver's rows (the oracle) hold NaN where a column depends on which
-    # optimal plan is taken (jaxik._oracle._solve_rows): only step methods must be finite.
+    # optimal plan is taken (jaxik.methods._oracle._solve_rows): only step methods must be finite.
     stepped = ~runs["method"].astype(str).isin(solver_methods())
     for col in numeric:
         num = pd.to_numeric(runs[col], errors="coerce")

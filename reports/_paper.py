@@ -2,7 +2,7 @@
 (the seed's figs. 6 and 8), as given by the caller or re-simulated from the sweep.
 
 Events are read from the histories of :class:`jaxik.Run` (its ``jump`` and ``violation``
-flags are the same update the metrics count, :mod:`jaxik._metrics`).
+flags are the same update the metrics count, :mod:`jaxik.engine._metrics`).
 """
 
 from __future__ import annotations

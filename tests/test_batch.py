@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 import jaxik
-from jaxik._table import metrics_columns
+from jaxik.batch._table import metrics_columns
 
 STEPS = 400
 DT = 0.02

@@ -102,7 +102,7 @@ def test_meta_records_how_the_run_ran(finished):
     assert meta["started_at"] <= meta["completed_at"]
     assert meta["command"][1:3] == [str(out.parent / "tiny.toml"), "--out"]
     assert meta["git_dirty"] in (True, False, None)
-    # A small float32 sweep: the CLI chose XLA CPU's legacy fusion (jaxik._runner.LEGACY_FUSION).
+    # A small float32 sweep: the CLI chose XLA CPU's legacy fusion (jaxik.runs._orchestrate.LEGACY_FUSION).
     if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
         assert "--xla_cpu_use_fusion_emitters=false" in meta["xla_flags"].split()
     # compile_s sums the compile time of the threads: the paths' draw program and the two
@@ -242,7 +242,7 @@ def test_a_run_compiles_each_program_once(tmp_path, cache):
     # steps (the default sweep's 3001); this sweep's 300 steps of 0.02 s are shorter than
     # the scenario, which then runs on its own length: two more. The report's paths
     # (float32, like this sweep) reuse the draw program.
-    from jaxik._paper import paper_steps
+    from jaxik.paths._paper import paper_steps
 
     fits = paper_steps(0.02, 0.3) <= 300
     assert outputs["_simulate"] == (2 if fits else 4), outputs

@@ -115,7 +115,7 @@ def test_regret_rows_for_the_recording():
 
 def test_the_end_of_a_run_loads_the_methods_own_columns(tmp_path):
     # The recording picks its regret paths from the oracle's columns of the loaded table.
-    from jaxik import _runner
+    from jaxik.runs import _orchestrate as _runner
 
     pd.DataFrame({"family": ["seed_like"], "setting": [0], "trajectory": [0], "feasible": [1.0],
                   "J_star": [0.7], "blocking": ["none"], "not_a_column_jaxik_writes": [1]}

@@ -21,7 +21,7 @@ import jax
 import pandas as pd
 import pytest
 
-from jaxik import _distributed as dist
+from jaxik.runs import _distributed as dist
 
 pytestmark = pytest.mark.subprocess
 
@@ -158,11 +158,11 @@ def test_two_processes_equal_one_row_for_row(box):
 
 
 def test_rows_are_bit_identical_whatever_the_chunks_devices_and_processes(box):
-    # Issue 10 item 10: every kernel call has the same shape (jaxik._batch.TILE rows per
+    # Issue 10 item 10: every kernel call has the same shape (jaxik.engine._kernel.TILE rows per
     # device), so a row does not depend on where it falls. Before fixed tiles, chunks of 8
     # against 48 differed in 92 of 320 rows and 1 against 2 devices in 11.
     import jaxik
-    from jaxik._sweep import parse_sweep
+    from jaxik.runs._sweep import parse_sweep
 
     devices = jax.local_devices()
     if len(devices) < 2:

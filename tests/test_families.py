@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import jaxik
-from jaxik._families import START_MARGIN, path_keys
-from jaxik._paths import evaluate
+from jaxik.paths._families import START_MARGIN, path_keys
+from jaxik.paths._geometry import evaluate
 from jaxik.testing import ik as ref_ik
 
 N = 10_000

@@ -1,4 +1,4 @@
-"""Accuracy of the float32 fast inverse trigonometric functions (jaxik._fastmath).
+"""Accuracy of the float32 fast inverse trigonometric functions (jaxik.core._fastmath).
 
 Errors are measured against NumPy float64 of the same float32 inputs, so they are the
 errors of the functions alone (not of rounding the inputs).
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import jaxik
-from jaxik import _fastmath as fm
-from jaxik._kinematics import fk, ik
+from jaxik.core import _fastmath as fm
+from jaxik.core._kinematics import fk, ik
 
 PI32 = np.float32(np.pi)
 atan2_j = jax.jit(fm.atan2)

@@ -25,8 +25,8 @@ import pandas as pd
 import pytest
 
 import jaxik
-from jaxik import _folder
-from jaxik import _runner as R
+from jaxik.runs import _folder
+from jaxik.runs import _orchestrate as R
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -49,7 +49,7 @@ name = "seed_like"
 tool_speed = [0.2, 0.3, 0.4]
 """
 PART0, PART1 = "seed_like-00000.parquet", "seed_like-00001.parquet"
-QUICK = dict(recording=False, report=False, paper=False)
+QUICK = dict(outputs=(), paper=False)
 
 
 @pytest.fixture(scope="module")
@@ -135,7 +135,7 @@ def test_a_second_writer_is_refused_and_nothing_changes(copy, cli, monkeypatch, 
     # The first writer: another process holding the folder's lock with jaxik's own code.
     holder = subprocess.Popen([sys.executable, "-c", textwrap.dedent(f"""
         import importlib.util, sys
-        spec = importlib.util.spec_from_file_location("f", {str(ROOT / "jaxik" / "_folder.py")!r})
+        spec = importlib.util.spec_from_file_location("f", {str(ROOT / "jaxik" / "runs" / "_folder.py")!r})
         f = sys.modules["f"] = importlib.util.module_from_spec(spec); spec.loader.exec_module(f)
         with f.lock_folder({str(copy)!r}):
             print("locked", flush=True)
@@ -162,7 +162,7 @@ def test_kill_9_during_the_merge_then_resume_gives_the_uninterrupted_result(refe
     script = textwrap.dedent(f"""
         import os, signal
         import jaxik
-        from jaxik import _folder
+        from jaxik.runs import _folder
         add = _folder.RowCheck.add
         calls = []
         def dying_add(self, *a):
@@ -171,7 +171,7 @@ def test_kill_9_during_the_merge_then_resume_gives_the_uninterrupted_result(refe
                 os.kill(os.getpid(), signal.SIGKILL)
             return add(self, *a)
         _folder.RowCheck.add = dying_add
-        jaxik.run_sweep({str(copy / "sweep.toml")!r}, {str(copy)!r}, resume=True, recording=False, report=False,
+        jaxik.run_sweep({str(copy / "sweep.toml")!r}, {str(copy)!r}, resume=True, outputs=(),
                         paper=False)
     """)
     p = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300,

@@ -1,4 +1,4 @@
-"""The output folder's guarantees (jaxik._folder) and the strict boundary checks: names,
+"""The output folder's guarantees (jaxik.runs._folder) and the strict boundary checks: names,
 paths, the OS lock (against a real second process, and after kill -9), jaxik's marker,
 the parts manifest under faults, the one-row-per-key check and the size refusal."""
 
@@ -18,8 +18,8 @@ import pyarrow as pa
 import pytest
 
 import jaxik
-from jaxik import _folder as fo
-from jaxik._validate import check_real, check_uint32
+from jaxik.runs import _folder as fo
+from jaxik.core._validate import check_real, check_uint32
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEPS = ROOT / "sweeps"
@@ -348,7 +348,7 @@ def test_count_settings_matches_the_parser_without_expanding():
 def test_setting_bytes_bounds_the_measured_cost_of_a_setting():
     grid = ", ".join(f"{0.5 + i / 1000:.3f}" for i in range(100))
     text = f"trajectories = 2\nsteps = 10\n[grid]\nJ_th = [{grid}]\nq7_dot = [0.1, 0.2, 0.3, 0.4, 0.5]\n"
-    from jaxik._batch import stack_settings
+    from jaxik.batch._batch import stack_settings
 
     tracemalloc.start()
     try:
@@ -428,7 +428,7 @@ def test_trajectory_still_rebuilds_under_jax_transforms():
 
 
 # ---------------------------------------------------------------- library strictness (issue 10, item 9)
-from jaxik._params import ArmParams, DriveParams, GeneratorParams, MetricParams  # noqa: E402
+from jaxik.core._params import ArmParams, DriveParams, GeneratorParams, MetricParams  # noqa: E402
 
 
 @pytest.mark.parametrize("cls, field", [(ArmParams, "L2"), (ArmParams, "q_max"), (GeneratorParams, "J_th"),

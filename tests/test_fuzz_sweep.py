@@ -23,9 +23,9 @@ from hypothesis import strategies as st
 
 import jaxik
 from jaxik import SweepError
-from jaxik import _runner as R
-from jaxik._folder import FolderError, count_settings
-from jaxik._sweep import RUN_KEYS, setting_keys
+from jaxik.runs import _orchestrate as R
+from jaxik.runs._folder import FolderError, count_settings
+from jaxik.runs._sweep import RUN_KEYS, setting_keys
 
 # JAXIK_FUZZ_EXAMPLES=5000 searches deeper (by hand); the suite's default stays small.
 # derandomize: the suite runs the same examples every time (no flaky CI); a deeper

@@ -1,5 +1,5 @@
 """The q7 generator: the relay rule of the seed's fig. 7 (docs/method.md, "The q7 generator")
-and the readings documented in jaxik._generator, on constructed poses.
+and the readings documented in jaxik.methods._relay, on constructed poses.
 
 Each case states why the pose produces it and checks the preconditions (the J values)
 before the decision, so a change of the indicators cannot silently turn a case into
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import jaxik
-from jaxik import _generator as G
+from jaxik.methods import _relay as G
 
 ARM = jaxik.ArmParams()
 DT = 0.01

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import jaxik
-from jaxik import _gradient as G
-from jaxik._params import ArmParams, GeneratorParams, Settings
+from jaxik.methods import _gradient as G
+from jaxik.core._params import ArmParams, GeneratorParams, Settings
 
 
 def _poses(rng, n):

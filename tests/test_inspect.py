@@ -1,4 +1,4 @@
-"""Inspect any row: the replay of a row (jaxik._replay, what the recording and
+"""Inspect any row: the replay of a row (jaxik.batch._replay, what the recording and
 ``python -m jaxik.inspect`` show) equals the row of runs.parquet in every metric column."""
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ import pytest
 from rerun.chunk import RrdReader
 
 import jaxik
-from jaxik import _inspect
-from jaxik._replay import replay_rows
+from jaxik.outputs import _inspect
+from jaxik.batch._replay import replay_rows
 from jaxik.table import metrics_columns
 
 # 8 paths x 2 settings, 10 s at most (each row: its path time + hold). One method only,
@@ -51,7 +51,7 @@ q7_dot = 0.6
 def folder(tmp_path_factory):
     root = tmp_path_factory.mktemp("inspect")
     (root / "sweep.toml").write_text(SWEEP)
-    res = jaxik.run_sweep(root / "sweep.toml", root / "run", recording=False, report=False, paper=False)
+    res = jaxik.run_sweep(root / "sweep.toml", root / "run", outputs=(), paper=False)
     return res.out
 
 

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 import jaxik
-from jaxik import _metrics as metrics
-from jaxik._generator import STOP_DEAD_END, GeneratorOutput
+from jaxik.engine import _metrics as metrics
+from jaxik.methods._relay import STOP_DEAD_END, GeneratorOutput
 
 T = 201
 DT = 0.01

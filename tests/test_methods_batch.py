@@ -15,7 +15,7 @@ import pytest
 
 import jaxik
 from jaxik import Settings
-from jaxik._oracle import BLOCKING, ORACLE_COLUMNS
+from jaxik.methods._oracle import BLOCKING, ORACLE_COLUMNS
 
 N, STEPS, DT, SEED = 8, 101, 0.01, 3
 # A faster tool than the default (1 m/s): the short runs still cross trouble.

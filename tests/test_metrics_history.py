@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import jaxik
-import jaxik._metrics
+import jaxik.engine._metrics
 
 T = 300
 DT = 0.01
@@ -197,7 +197,7 @@ def recompute(traj, arm, gen, drive, metric, run):
     m["base_switches"] = int((moving[1:] != moving[:-1]).sum())
     m["base_switch_rate"] = m["base_switches"] / rate_time
     m["smooth"] = m["clean"] and bool((m["reversal_rate"] <= float(metric.max_reversal_rate)).all())
-    slack = 1 + jaxik._metrics.DRIVE_SLACK
+    slack = 1 + jaxik.engine._metrics.DRIVE_SLACK
     within = (m["max_qdot"] <= np.asarray(drive.omega_max, float) * slack).all() and (
         m["max_q7dot"] <= float(drive.v7_max) * slack)
     m["drivable"] = m["smooth"] and bool(within) and m["contour_max"] <= float(metric.contour_tol)

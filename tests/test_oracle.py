@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 import jaxik
-from jaxik import _oracle
-from jaxik._generator import probe
-from jaxik._params import ArmParams, GeneratorParams, MetricParams, Settings
+from jaxik.methods import _oracle
+from jaxik.batch._replay import plan_run
+from jaxik.methods._relay import probe
+from jaxik.core._params import ArmParams, GeneratorParams, MetricParams, Settings
 
 A0, B0 = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
 
@@ -83,7 +84,7 @@ def test_oracle_matches_brute_force(m, T, n_cases):
                 # The recovered plan, replayed through the shared step and metrics: clean, and
                 # its peak J is J_star (the probe traced per cell block and per step rounds
                 # alike to an ulp).
-                met, _ = _oracle.replay(traj, SHORT, res.q7)
+                met = plan_run(traj, SHORT, res.q7).metrics
                 assert bool(met.clean) and int(met.n_emitted) == T
                 assert float(jnp.max(met.max_J)) == pytest.approx(res.J_star, abs=1e-13)
             feasible += res.feasible
@@ -126,7 +127,8 @@ def paper_oracle():
 def test_replayed_plan_is_clean_with_peak_J_star(paper_oracle):
     traj, res = paper_oracle
     assert res.feasible and res.progress == 1.0
-    m, out = _oracle.replay(traj, Settings(), res.q7)
+    out = plan_run(traj, Settings(), res.q7)
+    m = out.metrics
     assert bool(m.clean) and int(m.n_emitted) == traj.t.shape[0]
     # Same probe, traced once per cell block and once per step: float32 rounding aside.
     assert float(jnp.max(m.max_J)) == pytest.approx(res.J_star, abs=2e-7)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import jaxik
-from jaxik._paper import EXCURSION_ANGLE, SPEED, Y0
+from jaxik.paths._paper import EXCURSION_ANGLE, SPEED, Y0
 
 DT = 0.01
 HALF_PI = math.pi / 2

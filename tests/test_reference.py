@@ -140,7 +140,7 @@ def test_reference_equals_simulate(cases):
 
 
 def test_reference_equals_batch_metrics(cases):
-    batch = pytest.importorskip("jaxik._batch")
+    batch = jaxik.batch._batch
     paths, settings, ref = cases[0]
     rows = slice(0, 8)
     with jax.enable_x64(True):

@@ -15,8 +15,8 @@ from rerun.chunk import RrdReader
 
 import jaxik
 from jaxik import rerun_log
-from jaxik._metrics import LEVELS
-from jaxik._stats import RATES, REALS, summarize
+from jaxik.engine._metrics import LEVELS
+from jaxik.stats._stats import RATES, REALS, summarize
 from jaxik.table import metrics_columns, settings_frame
 
 FIXED, RELAY = "runs/line/fixed", "runs/line/relay"
@@ -187,7 +187,7 @@ def test_run_signals(case, store):
 def test_run_scene(case, store):
     fixed, relay, traj, arm = case["fixed"], case["relay"], case["traj"], case["arm"]
     end = rerun_log.logged_steps(relay)
-    ks = rerun_log._scene_index(end, DT)
+    ks = jaxik.outputs._rerun._scene_index(end, DT)
     assert ks[0] == 0 and ks[-1] == end - 1 and np.all(np.diff(ks)[:-1] == round(1 / (rerun_log.SCENE_HZ * DT)))
     idx, strips = _temporal(store, f"/{RELAY}/scene/arm/program", "LineStrips3D:strips")
     assert len(strips) == len(ks) and all(len(s) == 1 and len(s[0]) == 5 for s in strips)

@@ -13,6 +13,7 @@ import pytest
 
 import jaxik
 import jaxik.schema
+import reports
 from jaxik import SweepError, parse_sweep
 from jaxik.schema import closed, param
 
@@ -122,7 +123,7 @@ def test_a_registered_method_runs_through_run_sweep(drift_method, tmp_path):
     with pytest.raises(SweepError, match=r"drift\[1\] = 2.0: out of range, must lie in \[-1.0, 1.0\]"):
         parse_sweep("method = 'drift'\n[grid]\ndrift = [0.1, 2.0]\n", "s.toml")
     sweep = parse_sweep(SWEEP, "drift.toml")
-    res = jaxik.run_sweep(sweep, tmp_path / "out", recording=False, paper=False)
+    res = jaxik.run_sweep(sweep, tmp_path / "out", outputs=[reports.REPORT], paper=False)
     runs = pd.read_parquet(tmp_path / "out" / "runs.parquet")
     assert len(runs) == 9 and list(runs.groupby("setting").method.first()) == ["fixed", "drift", "drift"]
     fixed, drift = runs[runs.method == "fixed"], runs[runs.method == "drift"]
@@ -137,8 +138,6 @@ def test_a_registered_method_runs_through_run_sweep(drift_method, tmp_path):
     md = (tmp_path / "out" / "report.md").read_text()
     assert "drift drift=-0.5" in md and "drift drift=0.25" in md
     # `python -m reports DIR` rebuilds the same report from the folder (its own summary).
-    import reports
-
     again = reports.build_report(tmp_path / "out", simulate_paper=False)
     assert again["md"].read_text() == md
 

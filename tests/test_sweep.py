@@ -128,7 +128,7 @@ def test_family_parameters_reach_the_paths():
 
 
 def test_the_cli_picks_legacy_fusion_only_for_float32_sweeps():
-    from jaxik._runner import LEGACY_FUSION, fast_compile_flags
+    from jaxik.runs._cli import LEGACY_FUSION, fast_compile_flags
 
     f32 = parse_sweep("trajectories = 10\nsteps = 100\n[grid]\nmethod = [\"fixed\", \"relay\"]\n")
     assert fast_compile_flags(f32, "") == LEGACY_FUSION

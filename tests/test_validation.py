@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import jaxik
-from jaxik._params import replace
+from jaxik.core._params import replace
 
 T = 6
 DT = 0.01
@@ -208,7 +208,7 @@ def test_vmap_over_batched_generator_params():
         J_th=np.array([0.1, 0.9, 0.95]), q7_dot=np.array([0.3, 0.3, 0.6]), dq7=np.array([0.01, 0.02, 0.01]),
         enabled=np.array([True, True, False]), indicators=np.array([[1, 1, 1, 1, 1, 1]] * 2 + [[1, 0, 0, 0, 0, 0]], bool),
     )
-    from jaxik import _generator as G
+    from jaxik.methods import _relay as G
 
     pose = G.Pose(np.array([0.8, 0.5, 0.6]), np.array([0, 1.0, 0]), np.array([0, 0, 1.0]))
     with jax.enable_x64(True):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import jaxik
-from jaxik._families import FAMILIES, Workspace, family_from_name
+from jaxik.paths._families import FAMILIES, Workspace, family_from_name
 
 N_PATHS, STEPS, DT = 256, 200, 0.03  # 6 s at 0.3 m/s: past the end of most paths
 

@@ -1,0 +1,304 @@
+"""``run_batch``: (trajectory, setting) rows as a runs table.
+
+Groups the settings by method (each group is handed to the kernel with its
+:class:`jaxik.methods.Method`), cuts the rows into chunks (:class:`BatchPlan`), runs each
+chunk through :func:`jaxik.engine._kernel.run_chunk` and assembles its columns with the
+setting columns into the runs table (:mod:`jaxik.batch._table`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from jaxik.core import _registry
+from jaxik.core._params import Settings
+from jaxik.core._validate import check_uint32, resolve_dtype
+from jaxik.batch._table import metrics_columns, settings_columns, settings_frame
+from jaxik.engine._devices import use_host_devices
+from jaxik.engine._kernel import DEFAULT_UNROLL, MethodGroup, pair_metrics, run_chunk
+from jaxik.paths._draw import check_time, hold_seconds
+from jaxik.paths._families import resolve_family
+
+DEFAULT_CHUNK = 4096
+
+
+def stack_settings(settings: Settings | Sequence[Settings]) -> Settings:
+    """A batched :class:`Settings` (leading axis = setting index) from one or many of one method."""
+    if isinstance(settings, Settings):
+        if np.ndim(settings.gen.J_th) == 1:
+            return settings
+        settings = [settings]
+    settings = list(settings)
+    if not settings:
+        raise ValueError("settings must hold at least one Settings, got an empty sequence")
+    for i, s in enumerate(settings):
+        if not isinstance(s, Settings):
+            raise ValueError(f"settings[{i}] must be a jaxik.Settings, got {type(s).__name__}")
+    methods = {s.method for s in settings}
+    if len(methods) > 1:
+        raise ValueError(f"stack_settings stacks settings of one method, got {sorted(methods)} "
+                         "(group_settings splits them)")
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *settings)
+
+
+def group_settings(settings: Settings | Sequence[Settings]) -> list[MethodGroup]:
+    """Split settings by method (static per group: one compiled kernel each)."""
+    if isinstance(settings, Settings):
+        st = stack_settings(settings)
+        return [MethodGroup(_registry.get(st.method), np.arange(n_settings(st)), st)]
+    settings = list(settings)
+    stack_settings(settings[:1])  # the checks of one setting
+    for i, s in enumerate(settings):
+        if not isinstance(s, Settings):
+            raise ValueError(f"settings[{i}] must be a jaxik.Settings, got {type(s).__name__}")
+    order = list(dict.fromkeys(s.method for s in settings))
+    out = []
+    for m in order:
+        idx = np.array([i for i, s in enumerate(settings) if s.method == m])
+        out.append(MethodGroup(_registry.get(m), idx, stack_settings([settings[i] for i in idx])))
+    return out
+
+
+def n_settings(settings: Settings) -> int:
+    return int(np.shape(settings.gen.J_th)[0])
+
+
+def _total_settings(groups: list[MethodGroup]) -> int:
+    return sum(len(g.index) for g in groups)
+
+
+def _settings_frame(settings) -> pd.DataFrame:
+    if isinstance(settings, Settings):
+        return pd.DataFrame(settings_columns(stack_settings(settings)))
+    return settings_frame(list(settings))
+
+
+@dataclass(frozen=True)
+class BatchPlan:
+    """Which rows a sweep has and how they are cut into chunks.
+
+    Row ``r`` is trajectory ``r % n_paths`` under setting ``r // n_paths``. Chunk ``c``
+    holds rows ``[c·chunk_size, (c+1)·chunk_size)``.
+    """
+
+    n_paths: int
+    n_settings: int
+    chunk_size: int
+
+    @property
+    def n_rows(self) -> int:
+        return self.n_paths * self.n_settings
+
+    @property
+    def n_chunks(self) -> int:
+        return math.ceil(self.n_rows / self.chunk_size)
+
+    def rows(self, chunk: int) -> np.ndarray:
+        return np.arange(chunk * self.chunk_size, min((chunk + 1) * self.chunk_size, self.n_rows))
+
+
+def make_plan(n_paths: int, n_set: int, chunk_size: int) -> BatchPlan:
+    """A plan whose chunks are no larger than the whole batch (a small sweep is not
+    padded up to a large default chunk)."""
+    return BatchPlan(n_paths, n_set, max(1, min(chunk_size, n_paths * n_set)))
+
+
+def validate(n_paths, steps, dt, chunk_size):
+    if isinstance(n_paths, bool) or not isinstance(n_paths, (int, np.integer)) or n_paths < 1:
+        raise ValueError(f"n_paths must be a positive integer, got {n_paths!r}")
+    check_time(steps, dt)
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+
+
+def batch_metrics(paths, settings: Settings, steps: int, dt, unroll: int = DEFAULT_UNROLL,
+                  hold: float | None = None):
+    """Jitted metrics of explicit (path, setting) rows: both batched with leading axis B,
+    one method. ``hold``: each row ends ``hold`` s after its path (None: every row runs ``steps``)."""
+    return pair_metrics(_registry.get(settings.method), paths, settings, int(steps), float(dt), int(unroll),
+                        hold_seconds(hold))
+
+
+def chunk_columns(family, plan: BatchPlan, chunk: int, groups: list[MethodGroup] | Settings, *, seed: int,
+                  steps: int, dt: float, dtype_name: str, unroll: int = DEFAULT_UNROLL,
+                  devices: Sequence | None = None, hold: float | None = None,
+                  tile: int | None = None) -> dict[str, np.ndarray]:
+    """Compute one chunk of a plan (:func:`jaxik.engine._kernel.run_chunk`); returns its
+    columns (ids, setting index, metrics, the methods' extra columns)."""
+    if isinstance(groups, Settings):
+        groups = group_settings(groups)
+    rows = plan.rows(chunk)
+    done = run_chunk(family, rows, plan.n_paths, groups, seed=seed, steps=steps, dt=dt, dtype_name=dtype_name,
+                     unroll=unroll, devices=devices, hold=hold_seconds(hold), tile=tile)
+    extra_names = list(dict.fromkeys(n for g in groups for n in g.method.metrics))
+    pieces: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    for g, res in zip(groups, done):
+        if res is None:
+            continue
+        mine, m, extra = res
+        if g.method.columns is not None:
+            extra = g.method.columns(extra)
+        cols = metrics_columns(m)
+        cols.update({k: v for k, v in extra.items() if k in extra_names})
+        for k, v in cols.items():
+            pieces.setdefault(k, []).append((mine, v))
+    text = {n for g in groups for n in g.method.text}
+    out = {k: _combine(rows.size, p, dtype_name) for k, p in pieces.items() if k not in extra_names}
+    for k in extra_names:  # one type in every chunk, whichever methods it holds
+        out[k] = _extra_column(rows.size, pieces.get(k, []), dtype_name, k in text)
+    return {"row": rows, "trajectory": rows % plan.n_paths, "setting": rows // plan.n_paths, **out}
+
+
+def _combine(n: int, pieces: list[tuple[np.ndarray, np.ndarray]], dtype_name: str) -> np.ndarray:
+    """One column of a chunk from its methods' pieces ``(row positions, values)``.
+
+    Rows no piece covers (another method's extra column) hold NaN, or None in a text
+    column; a bool or int column with such rows becomes float (1.0 / 0.0 / NaN), never a
+    bool array whose NaN would read True."""
+    covered = sum(len(i) for i, _ in pieces)
+    kinds = {v.dtype.kind for _, v in pieces}
+    if "O" in kinds or "U" in kinds:
+        out = np.full(n, None, object)
+    elif covered < n or len({v.dtype for _, v in pieces}) > 1:
+        if kinds <= {"b", "i", "u"} and covered == n:
+            dt = np.result_type(*[v.dtype for _, v in pieces])
+            out = np.empty(n, dt)
+        else:
+            out = np.full(n, np.nan, np.result_type(jnp.dtype(dtype_name), *[v.dtype for _, v in pieces
+                                                                              if v.dtype.kind == "f"]))
+    else:
+        out = np.empty(n, pieces[0][1].dtype)
+    for i, v in pieces:
+        out[i] = v
+    return out
+
+
+def _extra_column(n: int, pieces: list, dtype_name: str, text: bool):
+    """A method's extra column over a chunk: text (pandas strings, null elsewhere) or a
+    float of the run's dtype (NaN elsewhere; a bool is 1.0 / 0.0)."""
+    if text:
+        out = np.full(n, None, object)
+        for i, v in pieces:
+            out[i] = v
+        return pd.array(out, dtype="string")
+    out = np.full(n, np.nan, jnp.dtype(dtype_name))
+    for i, v in pieces:
+        out[i] = np.asarray(v, jnp.dtype(dtype_name))
+    return out
+
+
+
+
+def iter_batch(
+    family="seed_like",
+    n_paths: int = 256,
+    settings: Settings | Sequence[Settings] | None = None,
+    *,
+    seed: int = 0,
+    steps: int = 3000,
+    dt: float = 0.01,
+    dtype=None,
+    chunk_size: int = DEFAULT_CHUNK,
+    chunks: Sequence[int] | None = None,
+    devices: Sequence | None = None,
+    unroll: int = DEFAULT_UNROLL,
+    hold: float | None = None,
+) -> Iterator[tuple[int, pd.DataFrame]]:
+    """Yield ``(chunk index, runs table of that chunk)`` as each chunk finishes.
+
+    ``chunks`` restricts the work to those chunk indices (resume, multi-process); the
+    arguments are those of :func:`run_batch`.
+    """
+    fam = resolve_family(family)
+    validate(n_paths, steps, dt, chunk_size)
+    # The kernel takes the seed as uint32 and the ids as int32: refuse what would wrap.
+    seed = int(check_uint32("seed", seed))
+    if n_paths > 2**31 - 1:
+        raise ValueError(f"n_paths must be at most 2**31 - 1 (trajectory ids are int32), got {n_paths!r}")
+    hold = hold_seconds(hold)
+    if devices is None:
+        use_host_devices()
+    settings = Settings() if settings is None else settings
+    groups = group_settings(settings)
+    dtype_name = resolve_dtype(dtype)
+    plan = make_plan(int(n_paths), _total_settings(groups), int(chunk_size))
+    scols = _settings_frame(settings)
+    todo = range(plan.n_chunks) if chunks is None else chunks
+    for c in todo:
+        cols = chunk_columns(fam, plan, c, groups, seed=seed, steps=steps, dt=dt, dtype_name=dtype_name,
+                         unroll=unroll, devices=devices, hold=hold)
+        yield c, assemble(cols, scols, fam.name, seed)
+
+
+def assemble(cols: dict, setting_frame: pd.DataFrame, family_name: str, seed: int) -> pd.DataFrame:
+    """Join a chunk's metric columns with its setting columns into the runs table."""
+    head = pd.DataFrame({
+        "row": cols["row"], "trajectory": cols["trajectory"], "family": family_name,
+        "seed": seed, "setting": cols["setting"],
+    })
+    settings_part = setting_frame.iloc[cols["setting"]].reset_index(drop=True)
+    metrics_part = pd.DataFrame({k: v for k, v in cols.items() if k not in ("row", "trajectory", "setting")})
+    return pd.concat([head, settings_part, metrics_part], axis=1)
+
+
+def run_batch(
+    family="seed_like",
+    n_paths: int = 256,
+    settings: Settings | Sequence[Settings] | None = None,
+    *,
+    seed: int = 0,
+    steps: int = 3000,
+    dt: float = 0.01,
+    dtype=None,
+    chunk_size: int = DEFAULT_CHUNK,
+    devices: Sequence | None = None,
+    unroll: int = DEFAULT_UNROLL,
+    progress: Callable[[int, int], None] | None = None,
+    hold: float | None = None,
+) -> pd.DataFrame:
+    """Simulate ``n_paths`` random paths of ``family`` under every setting; one row per pair.
+
+    Args:
+        family: ``"seed_like"``, ``"spline"``, ``"paper"`` or a family object
+            (:class:`jaxik.SeedLike`, :class:`jaxik.Spline`, :class:`jaxik.Paper`) with its parameters.
+        n_paths: trajectories per setting; trajectory ``i`` depends only on ``(seed, i)``.
+        settings: one :class:`jaxik.Settings`, a sequence of them, or a batched one
+            (leading axis = setting); defaults to the seed's settings with the relay on.
+        seed: the PRNG seed of the path family.
+        steps, dt: time steps T and step dt (s): the longest run; ``(steps-1)·dt`` is the
+            sweep's ``duration``.
+        hold: seconds each row runs after its path's end (``L/v``): row i lasts
+            ``min((steps-1)·dt, L_i/v_i + hold)`` and its steps after that are inactive;
+            None (or inf) = every row runs all ``steps`` (sweeps default to 1 s).
+        dtype: ``"float32"`` or ``"float64"`` (default: JAX's default float).
+        chunk_size: rows per chunk (one runs-table part); each chunk runs as fixed tiles of
+            :data:`TILE` rows per device, so rows do not depend on it.
+        devices: the devices to shard over (default: all local devices).
+        unroll: time steps unrolled per scan iteration.
+        progress: called as ``progress(rows_done, rows_total)`` after each chunk.
+
+    Returns:
+        A DataFrame with one row per (trajectory, setting): ``row``, ``trajectory``,
+        ``family``, ``seed``, ``setting``, every setting as a column and every metric as a
+        column (names in :mod:`jaxik.batch._table`).
+    """
+    parts = []
+    done = 0
+    for _, df in iter_batch(family, n_paths, settings, seed=seed, steps=steps, dt=dt, dtype=dtype,
+                            chunk_size=chunk_size, devices=devices, unroll=unroll, hold=hold):
+        if not parts:  # inputs are valid once the first chunk is back
+            total = n_paths * _total_settings(group_settings(Settings() if settings is None else settings))
+        parts.append(df)
+        done += len(df)
+        if progress is not None:
+            progress(done, total)
+    return pd.concat(parts, ignore_index=True)
+
+

@@ -1,0 +1,60 @@
+"""The six indicators of trouble and their combination ``J`` (docs/method.md, "The six indicators").
+
+Values are meant to lie in [0, 1] and tend to 1 near trouble. Per-sample functions.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float
+
+from jaxik.core._params import ArmParams, cast_floats
+from jaxik.core._schema import INDICATOR_NAMES
+
+NAMES = INDICATOR_NAMES  # the one definition: jaxik.core._schema
+MEANINGS = (
+    "joint limit",
+    "first singular position",
+    "second singular position",
+    "third singular position",
+    "full stretch",
+    "reach boundary",
+)
+
+
+def indicators(
+    q: Float[Array, "6"], r: Float[Array, "3"], a: Float[Array, "3"], q7: Float[Array, ""], arm: ArmParams
+) -> Float[Array, "6"]:
+    """J1..J6 for the program ``q`` at the desired pose ``r``, ``a`` (``Oxyz``) and base ``q7``.
+
+    - J1 = max_i |q_i|/q_i,max over i = 1..7 (q7 with its own limit q7,max);
+    - J2 = (2 − √(a_x²+a_y²) − √(r_x²+r_y²)/(L2+L3+L4)) / 2, r in the base frame
+      (the seed's parenthesis is misprinted; this reading stays in [0, 1]);
+    - J3 = (π/2 + |q2| − |q3|)/π;  J4 = 1 − 2|q5|/π;  J5 = 1 − (|q3|+|q5|)/π;
+      J6 = 1 − 2|q3|/π.
+    """
+    q = jnp.asarray(q)
+    arm = cast_floats(arm, q.dtype)
+    pi = np.pi
+    # Five elementwise maxima, not a max-reduction: under vmap the reduction is over a
+    # size-6 minor axis, which XLA CPU hands to a library kernel (~3x slower here).
+    j1 = jnp.abs(q7) / arm.q7_max
+    for i in range(6):
+        j1 = jnp.maximum(j1, jnp.abs(q[i]) / arm.q_max[..., i])
+    rho_r = jnp.hypot(r[0] - q7, r[1])
+    j2 = (2 - jnp.hypot(a[0], a[1]) - rho_r / (arm.L2 + arm.L3 + arm.L4)) / 2
+    aq2, aq3, aq5 = jnp.abs(q[1]), jnp.abs(q[2]), jnp.abs(q[4])
+    j3 = (pi / 2 + aq2 - aq3) / pi
+    j4 = 1 - 2 * aq5 / pi
+    j5 = 1 - (aq3 + aq5) / pi
+    j6 = 1 - 2 * aq3 / pi
+    return jnp.stack([j1, j2, j3, j4, j5, j6]).astype(q.dtype)
+
+
+def combine(
+    J: Float[Array, "6"], enabled: Bool[Array, "6"], reachable: Bool[Array, ""]
+) -> Float[Array, ""]:
+    """``J = max`` over the enabled indicators; an unreachable pose counts as ``+∞``."""
+    j = jnp.max(jnp.where(enabled, J, -jnp.inf))
+    return jnp.where(reachable, j, jnp.inf)

@@ -1,0 +1,51 @@
+"""What a method emits at one step: the program, its stop codes, and the probe every method shares.
+
+The contract between a method (:mod:`jaxik.methods`) and the metrics (:mod:`jaxik.engine._metrics`):
+a method's step returns a :class:`GeneratorOutput` for each pose, and the metrics read only
+that. :func:`probe` is the IK and the indicators at one base position, the one definition
+the relay, the gradient resolver and the oracle all evaluate (docs/method.md, "The q7 generator").
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from jaxtyping import Array, Bool, Float, Int
+
+from jaxik.core._indicators import combine, indicators
+from jaxik.core._kinematics import ik
+from jaxik.core._params import ArmParams, GeneratorParams
+
+STOP_NONE, STOP_DEAD_END, STOP_UNREACHABLE = 0, 1, 2
+STOP_REASONS = ("none", "dead end", "unreachable")
+
+
+class Pose(NamedTuple):
+    """A desired pose of the tool in ``Oxyz``: the program point and orientation."""
+
+    r: Float[Array, "3"]
+    a: Float[Array, "3"]
+    b: Float[Array, "3"]
+
+
+class GeneratorOutput(NamedTuple):
+    """What a method decided at one step."""
+
+    q: Float[Array, "6"]  # program q1..q6 at q7_k (NaN where unreachable)
+    q7: Float[Array, ""]  # program q7_k
+    reachable: Bool[Array, ""]
+    J: Float[Array, "6"]  # J1..J6 at q7_k
+    J_total: Float[Array, ""]  # J = max over enabled (+inf if unreachable)
+    J_plus: Float[Array, ""]
+    J_minus: Float[Array, ""]
+    direction: Int[Array, ""]  # -1, 0 (hover) or +1: the move towards q7_{k+1}
+    emitted: Bool[Array, ""]  # the program of this step was issued to the drives
+    stop_reason: Int[Array, ""]  # STOP_* raised at this step (0 if none)
+    stopped: Bool[Array, ""]  # True from the stop step on
+
+
+def probe(pose: Pose, q7, arm: ArmParams, gen: GeneratorParams):
+    """IK and indicators at one base position: ``(q, reachable, J1..J6, J)``."""
+    q, ok = ik(pose.r, pose.a, pose.b, q7, arm)
+    J = indicators(q, pose.r, pose.a, q7, arm)
+    return q, ok, J, combine(J, gen.indicators, ok)

@@ -1,0 +1,199 @@
+"""One trajectory, one setting, full histories: ``jaxik.simulate``."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from jaxik.core import _registry
+from jaxik.core._registry import Method
+from jaxik.engine import _step
+from jaxik.core._program import Pose
+from jaxik.engine._metrics import Metrics
+from jaxik.core._params import ArmParams, DriveParams, GeneratorParams, MetricParams, Settings
+from jaxik.core._trajectory import Trajectory
+
+
+class Run(NamedTuple):
+    """Histories of one run (leading axis: time) and its summary ``metrics``.
+
+    ``q``/``q7`` are the program emitted at each step; after a stop they hold the last
+    emitted program (NaN if nothing was ever emitted). ``q_act``/``r_act`` are what the
+    rate-limited drives reached; ``jump``, ``reversal``, ``violation`` and ``limit_entry``
+    flag the steps that the summary metrics count (same update, :mod:`jaxik.engine._metrics`).
+    """
+
+    t: Float[Array, "T"]
+    q: Float[Array, "T 6"]
+    q7: Float[Array, "T"]
+    J: Float[Array, "T 6"]
+    J_total: Float[Array, "T"]
+    J_plus: Float[Array, "T"]
+    J_minus: Float[Array, "T"]
+    direction: Int[Array, "T"]
+    reachable: Bool[Array, "T"]
+    emitted: Bool[Array, "T"]
+    stopped: Bool[Array, "T"]
+    stop_reason_at: Int[Array, "T"]
+    q_act: Float[Array, "T 7"]
+    r_act: Float[Array, "T 3"]
+    contour_error: Float[Array, "T"]
+    orientation_error: Float[Array, "T"]
+    jump: Bool[Array, "T 6"]
+    reversal: Bool[Array, "T 6"]
+    violation: Bool[Array, "T 7"]
+    limit_entry: Bool[Array, "T 7"]
+    metrics: Metrics
+
+    def summary(self) -> dict:
+        """The summary metrics as plain Python / NumPy values."""
+        return {k: np.asarray(v).tolist() for k, v in self.metrics._asdict().items()}
+
+
+@functools.partial(jax.jit, static_argnames=("method",))
+def _simulate(traj: Trajectory, settings: Settings, q7_0, state0=None, last=None, *, method: Method) -> Run:
+    dtype = traj.r.dtype
+    dt = traj.t[1] - traj.t[0]
+    s_all = traj.arc_length.astype(dtype)
+    T = traj.t.shape[0]
+    # ``last`` (traced): the run ends at step ``last`` (a batch row's own duration,
+    # jaxik.row_steps); later steps leave the carry as it was, as in the batch kernel, and
+    # one compiled program serves every length.
+    end = T - 1 if last is None else last
+
+    def body(c, xs):
+        carry, last_q = c
+        r, a, b, s, t, k = xs
+        new, out, smp = _step.step(carry, Pose(r, a, b), s, t, k, settings, dt, method)
+        if last is not None:
+            new = jax.tree.map(lambda x, y: jnp.where(k <= end, x, y), new, carry)
+        carry = new
+        last_q = jnp.where(out.emitted & (k <= end), out.q, last_q)
+        hist = (last_q, out, smp)
+        return (carry, last_q), hist
+
+    c0 = _step.init(dtype, q7_0, method) if state0 is None else _step.Carry(state0, _step.metrics.init(dtype))
+    carry0 = (c0, jnp.full(6, jnp.nan, dtype))
+    xs = (traj.r, traj.a, traj.b, s_all, traj.t, jnp.arange(T, dtype=jnp.int32))
+    (carry, _), (q_hist, out, smp) = jax.lax.scan(body, carry0, xs)
+    # q7 after a stop holds its last emitted value.
+    last_k = jnp.maximum(carry.metrics.n_emitted - 1, 0)
+    q7_hist = jnp.where(out.stopped & ~out.emitted, out.q7[last_k], out.q7)
+    metrics = _step.finish(carry, s_all[end], traj.t[end], dt, settings)
+    return Run(
+        t=traj.t, q=q_hist, q7=q7_hist, J=out.J, J_total=out.J_total, J_plus=out.J_plus,
+        J_minus=out.J_minus, direction=out.direction, reachable=out.reachable,
+        emitted=out.emitted, stopped=out.stopped, stop_reason_at=out.stop_reason,
+        q_act=smp.q_act, r_act=smp.r_act, contour_error=smp.contour_error,
+        orientation_error=smp.orientation_error, jump=smp.jump, reversal=smp.reversal,
+        violation=smp.violation, limit_entry=smp.limit_entry, metrics=metrics,
+    )
+
+
+def check_type(name, value, cls):
+    if not isinstance(value, cls):
+        raise ValueError(f"{name} must be a jaxik.{cls.__name__}, got {type(value).__name__}")
+
+
+def check_one_setting(name, value, ref):
+    # One setting per run: a batched parameter pytree is the batch engine's input.
+    leaves = jax.tree_util.tree_leaves_with_path(value)
+    for (path, x), y in zip(leaves, jax.tree.leaves(ref)):
+        if jnp.ndim(x) != jnp.ndim(y):
+            raise ValueError(
+                f"simulate runs one setting: {name}{jax.tree_util.keystr(path)} must have shape "
+                f"{jnp.shape(y)}, got {jnp.shape(x)} (batches of settings go to the batch engine)"
+            )
+
+
+def simulate(
+    traj: Trajectory,
+    settings: Settings | ArmParams | None = None,
+    gen: GeneratorParams | None = None,
+    drive: DriveParams | None = None,
+    metric: MetricParams | None = None,
+    q7_0: float = 0.0,
+    *,
+    arm: ArmParams | None = None,
+    state0=None,
+    steps: int | None = None,
+) -> Run:
+    """Run one setting's method along one trajectory, with full histories.
+
+    ``simulate(traj, settings)`` takes a :class:`jaxik.Settings` (its ``method``: the
+    fixed base, the relay, or any registered per-sample method). The older spelling
+    ``simulate(traj, arm, gen, drive, metric)`` still works (``gen.enabled = False`` is
+    the fixed base).
+
+    Args:
+        traj: one sampled path (no batch axis); ``dt`` is its sampling step.
+        settings: one :class:`jaxik.Settings` (or, the older spelling, the ``ArmParams``).
+        gen, drive, metric: the older spelling's parameters (seed defaults when omitted).
+        q7_0: the vehicle's start position.
+        state0: the method step's initial state instead of ``init(dtype, q7_0)`` (e.g. the
+            oracle's plan follower, :func:`jaxik.methods._oracle.plan_init`). For a whole-path
+            solver with a replay step (``oracle``) it defaults to solving ``traj`` first
+            (``replay_init``, :func:`jaxik.oracle`), so ``simulate`` replays the recovered plan.
+        steps: run only the first ``steps`` steps of ``traj`` (a batch row's own length,
+            :func:`jaxik.row_steps`); the histories are cut to them. Every ``steps`` of a
+            trajectory shape shares one compiled program.
+
+    Returns:
+        A :class:`Run` with full histories and summary ``metrics``.
+    """
+    if isinstance(settings, Settings):
+        if any(v is not None for v in (gen, drive, metric, arm)):
+            raise ValueError("simulate(traj, settings) takes the parameters inside the Settings, "
+                             "not also as arm/gen/drive/metric")
+        check_one_setting("settings", settings, Settings())
+    else:
+        if settings is not None and arm is not None:
+            raise ValueError("simulate: arm given twice (positionally and as arm=)")
+        arm = settings if settings is not None else arm
+        arm = ArmParams() if arm is None else arm
+        gen = GeneratorParams() if gen is None else gen
+        drive = DriveParams() if drive is None else drive
+        metric = MetricParams() if metric is None else metric
+        for name, value, cls in (("arm", arm, ArmParams), ("gen", gen, GeneratorParams),
+                                 ("drive", drive, DriveParams), ("metric", metric, MetricParams)):
+            check_type(name, value, cls)
+            check_one_setting(name, value, cls())
+        settings = Settings(arm=arm, gen=gen, drive=drive, metric=metric)
+    check_type("traj", traj, Trajectory)
+    if jnp.ndim(traj.t) != 1:
+        raise ValueError(f"simulate takes one trajectory: traj.t must be 1-D, got shape {jnp.shape(traj.t)}")
+
+    if not np.isfinite(q7_0):
+        raise ValueError(f"q7_0 must be finite, got {q7_0!r}")
+    r = jnp.asarray(traj.r)
+    dtype = r.dtype if jnp.issubdtype(r.dtype, jnp.floating) else jnp.float32
+    cast = lambda x: None if x is None else jnp.asarray(x, dtype)  # noqa: E731
+    traj = Trajectory(t=cast(traj.t), r=cast(traj.r), a=cast(traj.a), b=cast(traj.b), s=cast(traj.s))
+    method = _registry.get(settings.method)  # the one look-up: the step is handed the Method
+    if state0 is None and not method.is_step:
+        if method.replay_init is None:
+            raise ValueError(f"simulate: method {settings.method!r} is a whole-path solver without a replay "
+                             "step; run it through the batch engine (jaxik.run_batch)")
+        if q7_0 != 0.0:
+            raise ValueError(f"simulate: method {settings.method!r} starts at q7 = 0 (its grid), got q7_0 = {q7_0!r}")
+        state0 = method.replay_init(traj, settings)
+    if method.update is None:
+        raise ValueError(f"method {settings.method!r} is a whole-path solver: it has no per-sample step "
+                         "(run it through the batch engine)")
+    if steps is None:
+        return _simulate(traj, settings, jnp.asarray(q7_0, dtype), state0, method=method)
+    T = int(np.shape(traj.t)[0])
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or not 1 <= steps <= T:
+        raise ValueError(f"steps must be an integer in [1, {T}] (the trajectory's length), got {steps!r}")
+    run = _simulate(traj, settings, jnp.asarray(q7_0, dtype), state0, jnp.asarray(int(steps) - 1, jnp.int32),
+                    method=method)
+    # Cut on the host and put back (device_put: jnp.asarray of a host array compiles a
+    # conversion per shape, and an eager slice of a device array one per length).
+    cut = {f: jax.device_put(np.asarray(getattr(run, f))[: int(steps)]) for f in run._fields if f != "metrics"}
+    return run._replace(**cut)

@@ -1,0 +1,137 @@
+"""Drawing a batch's paths from ``(seed, trajectory id)`` and timing its rows.
+
+One jitted draw program per (family, dtype), :data:`DRAW_TILE` ids a call, serves the
+batch kernel, the replays and the report, so a path is the same numbers wherever it is
+drawn; :func:`last_step` is the one definition of a row's duration (docs/method.md, "Duration").
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Int
+
+from jaxik.core._params import Settings
+from jaxik.core._trajectory import Trajectory
+from jaxik.core._validate import check_uint32, resolve_dtype
+from jaxik.paths._families import resolve_family
+from jaxik.paths._geometry import Path, sample
+
+# Ids per call of the draw program (the kernel's tile: one call draws one tile's rows).
+DRAW_TILE = 256
+
+
+def check_time(steps, dt) -> None:
+    """``steps`` (T) an integer >= 2 and ``dt`` a positive finite number (``ValueError``)."""
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 2:
+        raise ValueError(f"steps (T) must be an integer >= 2, got {steps!r}")
+    if isinstance(dt, bool) or not (isinstance(dt, (int, float, np.floating)) and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive finite number, got {dt!r}")
+
+
+def hold_seconds(hold) -> float:
+    """``hold`` checked; None becomes inf (every row runs all steps). A traced argument of
+    the kernel: any hold runs on the same compiled code."""
+    if hold is None:
+        return math.inf
+    if isinstance(hold, bool) or not isinstance(hold, (int, float, np.integer, np.floating)) or not hold >= 0:
+        raise ValueError(f"hold must be a number of seconds >= 0 (inf or None: every row runs all steps), "
+                         f"got {hold!r}")
+    return float(hold)
+
+
+def last_step(path: Path, speed, steps: int, dt, hold) -> Int[Array, ""]:
+    """The index of a row's last step: ``t_end = min((steps-1)·dt, L/v + hold)``, as
+    ``floor(·/dt)`` (``hold = inf``: every row runs all ``steps``). One definition, used by
+    the kernel and by :func:`row_steps` (docs/method.md, "Duration")."""
+    dtype = path.orientation.a0.dtype
+    dt = jnp.asarray(dt, dtype)
+    k = jnp.floor((path.total_length / jnp.asarray(speed, dtype) + jnp.asarray(hold, dtype)) / dt)
+    # Compared in floating point, cast only when below steps - 1 (inf and huge values never
+    # reach the int32 cast).
+    return jnp.where(k >= steps - 1, steps - 1, jnp.maximum(k, 0).astype(jnp.int32)).astype(jnp.int32)
+
+
+def sample_paths(family, seed: int, ids, steps: int, dt: float, speed=Settings.tool_speed, dtype=None) -> Trajectory:
+    """Materialise paths ``ids`` of a batch as a :class:`Trajectory` with a leading batch axis.
+
+    ``sample(sample_family(family, seed, ids, dtype), steps, dt, speed)``: the same paths
+    as :func:`run_batch` with the same ``family`` and ``seed``, sampled at ``steps`` times
+    ``k·dt`` at tool ``speed`` (a scalar or one per id): ``simulate`` on ``traj[i]``
+    reproduces row ``ids[i]``'s metrics with full history. The arguments follow the two
+    stages: ``(family, seed, ids)`` of :func:`sample_family`, then ``(steps, dt, speed)``
+    of :func:`jaxik.sample`, and ``dtype``.
+    """
+    check_time(steps, dt)
+    dtype_name = resolve_dtype(dtype)
+    ids = np.atleast_1d(check_uint32("ids", ids))
+    with jax.enable_x64(dtype_name == "float64"):
+        paths = sample_family(family, seed, ids, dtype_name)
+        speed = np.broadcast_to(np.asarray(speed, dtype_name), ids.shape)
+        return sample(paths, steps, dt, speed)
+
+
+def sample_family(family, seed: int, ids, dtype=None) -> Path:
+    """The batched :class:`Path` of paths ``ids`` of ``family`` (a name or a family
+    object) for ``seed``: ``family.sample(key_i, dtype)`` with ``key_i`` of ``(seed, i)``
+    (``jaxik.paths.path_keys``), on the draw program that the batch kernel's rows use."""
+    fam = resolve_family(family)
+    dtype_name = resolve_dtype(dtype)
+    # ids and seed enter the PRNG as uint32: a value outside [0, 2**32) would silently
+    # wrap into another trajectory's key.
+    ids = np.atleast_1d(check_uint32("ids", ids))
+    drawn = _draw(fam, int(check_uint32("seed", seed)), ids, dtype_name)
+    with jax.enable_x64(dtype_name == "float64"):
+        return jax.tree.map(jax.device_put, drawn)
+
+
+def _draw(fam, seed: int, ids: np.ndarray, dtype_name: str) -> Path:
+    """Paths ``ids`` of ``fam`` as host arrays: drawn in tiles of DRAW_TILE ids (the last one
+    padded) on one jitted program per (family, dtype), which the kernels, the replays and
+    the report's paths all use, so a path is the same numbers wherever it is drawn (and
+    one compile serves them all; an eager vmap compiled each op of a draw anew)."""
+    ids = np.asarray(ids).astype(np.uint32)
+    size = max(1, math.ceil(ids.size / DRAW_TILE)) * DRAW_TILE
+    padded = np.concatenate([ids, np.full(size - ids.size, ids[-1] if ids.size else 0, np.uint32)])
+    with jax.enable_x64(dtype_name == "float64"):
+        draw = _family_sampler(fam, dtype_name)
+        tiles = [draw(np.uint32(seed), padded[lo:lo + DRAW_TILE]) for lo in range(0, size, DRAW_TILE)]
+        return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[: ids.size], *tiles)
+
+
+@functools.lru_cache(maxsize=32)
+def _family_sampler(fam, dtype_name: str):
+    dtype = jnp.dtype(dtype_name)
+
+    def draw(seed, ids):
+        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(ids)
+        return jax.vmap(lambda k: fam.sample(k, dtype))(keys)
+
+    return jax.jit(draw)
+
+
+@functools.lru_cache(maxsize=32)
+def _last_steps(steps: int, dt: float):
+    return jax.jit(jax.vmap(lambda p, v, h: last_step(p, v, steps, dt, h), in_axes=(0, 0, None)))
+
+
+def row_steps(family, seed: int, ids, steps: int, dt: float, speed=Settings.tool_speed, hold=None,
+              dtype=None) -> np.ndarray:
+    """How many steps rows ``ids`` of a batch ran (:func:`last_step` + 1), for the same
+    arguments as :func:`run_batch` (``speed``: the rows' ``tool_speed``, a scalar or one
+    per id). ``simulate(sample_paths(family, seed, ids, steps, dt, speed)[i][:n[i]], st)``
+    with ``n = row_steps(...)`` reproduces row ``ids[i]``."""
+    check_time(steps, dt)
+    hold = hold_seconds(hold)
+    dtype_name = resolve_dtype(dtype)
+    ids = np.atleast_1d(np.asarray(ids))
+    with jax.enable_x64(dtype_name == "float64"):
+        paths = sample_family(family, seed, ids, dtype_name)
+        speed = np.broadcast_to(np.asarray(speed, dtype_name), ids.shape)
+        # hold traced, as in the kernel (a folded constant could round differently).
+        k = _last_steps(int(steps), float(dt))(paths, speed, np.asarray(hold, dtype_name))
+        return np.broadcast_to(np.asarray(k), ids.shape) + 1

@@ -1,0 +1,396 @@
+"""Sweep files: TOML in, a validated :class:`Sweep` (families × settings) out.
+
+A sweep file holds run-level keys, one or more path families, and the settings: fixed
+values, grid axes (lists) and random axes (uniform / log-uniform ranges with a count),
+either at the top level or in ``[[group]]`` tables whose settings are concatenated
+(e.g. one fixed-base baseline plus a relay grid). Every axis of a group enters the
+Cartesian product of that group; a random axis contributes ``count`` values drawn
+with the sweep's seed.
+
+    name = "default"                 # run-level keys (all optional)
+    seed = 0
+    trajectories = 1000              # per setting and family
+    dt = 0.01
+    duration = 30.0                  # s, the longest run; steps = round(duration / dt) + 1
+    hold = 1.0                       # s: a run ends `hold` after its path's end (L/v),
+                                     # at the latest at `duration`; inf: every run lasts `duration`
+    dtype = "float32"
+    chunk_size = 4096
+    worst = 5                        # trajectories re-simulated into the recording
+
+    [family]                         # or [[families]], one table each
+    name = "seed_like"
+    length = [4.0, 8.0]
+
+    [[group]]
+    label = "fixed base"
+    method = "fixed"
+
+    [[group]]
+    label = "relay grid"
+    method = "relay"
+    [group.grid]
+    J_th = [0.85, 0.9, 0.95]
+    [group.random]
+    dq7 = { dist = "loguniform", low = 0.002, high = 0.05, count = 3 }
+
+Everything is checked before anything is compiled; errors name the file, the key and
+the value (:class:`SweepError`, a ``ValueError``).
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import itertools
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+
+from jaxik.runs._folder import check_name, count_settings
+from jaxik.paths._families import FAMILIES, Orientation, family_from_name
+from jaxik.core._params import DEFAULT_METHOD, Settings
+from jaxik.core import _registry as _methods
+from jaxik.core._schema import leaves, specs
+from jaxik.core._schema import check_value
+from jaxik.batch._table import settings_from
+
+
+class SweepError(ValueError):
+    """A sweep file (or override) that cannot be run; the message names file, key and value."""
+
+
+def setting_keys() -> dict[str, tuple]:
+    """Every setting key -> ``(Spec, method or None)``: the shared settings' keys, then
+    each registered method's own parameter keys (all derived from the declarations)."""
+    keys: dict[str, tuple] = {}
+    for _, spec in leaves(Settings):
+        for k in spec.sweep_keys():
+            keys[k] = (spec, None)
+    for m in _methods.registered():
+        for spec in specs(m.params) if m.params is not None else ():
+            keys[spec.key] = (spec, m.name)
+    return keys
+
+
+RUN_KEYS = {
+    "name": str, "description": str, "seed": int, "trajectories": int, "dt": float,
+    "duration": float, "steps": int, "dtype": str, "chunk_size": int, "worst": int, "hold": float,
+}
+# Seconds a run goes on after its path's end (issue 12 item 3): the tool holds still at the
+# last pose, long enough to see the arm settle, short enough that per-run figures and
+# time-based rates are not dominated by standing still.
+DEFAULT_HOLD = 1.0
+SECTION_KEYS = {"family", "families", "group", "grid", "random", "settings"}
+GROUP_KEYS = {"label", "grid", "random"}
+RANDOM_KEYS = {"dist", "low", "high", "count"}
+# Settings are expanded into Python dicts and Settings (measured < 4 KB each, see
+# jaxik.runs._folder.SETTING_BYTES): 10**6 of them stay within a few GB.
+MAX_SETTINGS = 10**6
+# The kernel counts steps in int32.
+MAX_STEPS = 2**31 - 1
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A validated sweep: run-level values, families and the list of setting dicts."""
+
+    name: str
+    description: str
+    seed: int
+    trajectories: int
+    dt: float
+    steps: int
+    dtype: str
+    chunk_size: int
+    worst: int
+    families: tuple  # family objects (SeedLike, Spline, Paper)
+    settings: tuple  # tuple of dicts: every setting key -> value, plus "label"
+    source: str  # the TOML text
+    path: str
+    hold: float = DEFAULT_HOLD  # s after each path's end (inf: every run lasts `duration`)
+
+    @property
+    def duration(self) -> float:
+        return (self.steps - 1) * self.dt
+
+    def build_settings(self) -> list[Settings]:
+        return [to_settings(s) for s in self.settings]
+
+    def fingerprint(self) -> str:
+        """A hash of everything that determines the results (for resume and multi-process checks)."""
+        text = repr((self.seed, self.trajectories, self.dt, self.steps, self.dtype, self.chunk_size,
+                     self.hold, self.families, [sorted((k, repr(v)) for k, v in s.items()) for s in self.settings]))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _suggest(key: str, known) -> str:
+    close = difflib.get_close_matches(key, list(known), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def _unknown(file, section, key, known):
+    raise SweepError(f"{file}: unknown key {section + key!r}{_suggest(key, known)}; known keys: {', '.join(sorted(known))}")
+
+
+def _check_value(file: str, where: str, key: str, value: Any):
+    spec, _ = setting_keys()[key]
+    if spec.kind == "method":
+        if value not in _methods.names():
+            raise SweepError(f"{file}: {where} = {value!r}: method must be one of "
+                             f"{', '.join(repr(n) for n in _methods.names())}")
+        return value
+    try:
+        return check_value(where, spec, value)
+    except ValueError as e:
+        raise SweepError(f"{file}: {e}") from None
+
+
+def _random_values(file, where, key, spec, rng):
+    if not isinstance(spec, dict):
+        raise SweepError(f"{file}: {where} = {spec!r}: a random axis is a table {{dist, low, high, count}}")
+    for k in spec:
+        if k not in RANDOM_KEYS:
+            _unknown(file, where + ".", k, RANDOM_KEYS)
+    dist = spec.get("dist", "uniform")
+    if dist not in ("uniform", "loguniform"):
+        raise SweepError(f"{file}: {where}.dist = {dist!r}: must be \"uniform\" or \"loguniform\"")
+    for k in ("low", "high", "count"):
+        if k not in spec:
+            raise SweepError(f"{file}: {where}: missing key {k!r}")
+    count = spec["count"]
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise SweepError(f"{file}: {where}.count = {count!r}: must be a positive integer")
+    lo = _check_value(file, f"{where}.low", key, spec["low"])
+    hi = _check_value(file, f"{where}.high", key, spec["high"])
+    if lo > hi:
+        raise SweepError(f"{file}: {where}: low = {lo!r} > high = {hi!r}")
+    if dist == "loguniform":
+        if lo <= 0:
+            raise SweepError(f"{file}: {where}.low = {lo!r}: a log-uniform range needs low > 0")
+        vals = np.exp(rng.uniform(np.log(lo), np.log(hi), count))
+    else:
+        vals = rng.uniform(lo, hi, count)
+    return [float(v) for v in vals]
+
+
+def _axes(file: str, prefix: str, table: dict, rng) -> tuple[dict, list[tuple[str, list]]]:
+    """Fixed values and the (key, values) axes of one group."""
+    fixed, axes = {}, []
+    setting_keys_ = setting_keys()
+    for key, value in table.items():
+        if key in ("grid", "random", "label"):
+            continue
+        if key not in setting_keys_:
+            _unknown(file, prefix, key, set(setting_keys_) | GROUP_KEYS)
+        fixed[key] = _check_value(file, prefix + key, key, value)
+    grid = table.get("grid", {})
+    if not isinstance(grid, dict):
+        raise SweepError(f"{file}: {prefix}grid must be a table of lists")
+    for key, values in grid.items():
+        if key not in setting_keys_:
+            _unknown(file, prefix + "grid.", key, setting_keys_)
+        if not isinstance(values, list):
+            raise SweepError(f"{file}: {prefix}grid.{key} = {values!r}: a grid axis must be a list")
+        if not values:
+            raise SweepError(f"{file}: {prefix}grid.{key} = []: empty grid axis")
+        axes.append((key, [_check_value(file, f"{prefix}grid.{key}[{i}]", key, v) for i, v in enumerate(values)]))
+    rand = table.get("random", {})
+    if not isinstance(rand, dict):
+        raise SweepError(f"{file}: {prefix}random must be a table")
+    for key, spec in rand.items():
+        if key not in setting_keys_ or setting_keys_[key][0].kind != "float":
+            _unknown(file, prefix + "random.", key, [k for k, v in setting_keys_.items() if v[0].kind == "float"])
+        axes.append((key, _random_values(file, f"{prefix}random.{key}", key, spec, rng)))
+    return fixed, axes
+
+
+def _family(file: str, where: str, table: Any):
+    if not isinstance(table, dict) or "name" not in table:
+        raise SweepError(f"{file}: {where} must be a table with a 'name' (one of {list(FAMILIES)})")
+    params = dict(table)
+    name = params.pop("name")
+    if not isinstance(name, str) or name not in FAMILIES:
+        raise SweepError(f"{file}: {where}.name = {name!r}: unknown family{_suggest(str(name), FAMILIES)}; known: {', '.join(FAMILIES)}")
+    known = {f.name for f in fields(FAMILIES[name])}
+    for k in params:
+        if k not in known:
+            _unknown(file, where + ".", k, known)
+    if "orientation" in params:
+        ok = {f.name for f in fields(Orientation)}
+        if not isinstance(params["orientation"], dict):
+            raise SweepError(f"{file}: {where}.orientation must be a table")
+        for k in params["orientation"]:
+            if k not in ok:
+                _unknown(file, where + ".orientation.", k, ok)
+    try:
+        return family_from_name(name, **params)
+    except (TypeError, ValueError, OverflowError) as e:
+        raise SweepError(f"{file}: {where}: {e}") from None
+
+
+def _check_float32(file: str, items) -> None:
+    """Refuse numbers that float32 cannot hold (families' parameters, setting values)."""
+    big = float(np.finfo(np.float32).max)
+    for item in items:
+        pairs = item.items() if isinstance(item, dict) else (
+            (f"{item.name}.{f.name}", getattr(item, f.name)) for f in fields(item))
+        for key, v in pairs:
+            flat = list(v.__dict__.values()) if hasattr(v, "__dataclass_fields__") else v if isinstance(v, tuple) else [v]
+            for x in flat:
+                for y in x if isinstance(x, tuple) else (x,):
+                    if isinstance(y, (int, float)) and not isinstance(y, bool) and abs(y) > big:
+                        raise SweepError(f"{file}: {key} = {v!r}: beyond float32 (|x| <= {big:.4g}); "
+                                         "use dtype = \"float64\" or a smaller value")
+
+
+def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None) -> Sweep:
+    """Validate a sweep's TOML text (plus CLI ``overrides`` of run-level keys)."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SweepError(f"{file}: not valid TOML: {e}") from None
+    setting_keys_ = setting_keys()
+    for key in doc:
+        if key not in RUN_KEYS and key not in SECTION_KEYS and key not in setting_keys_:
+            _unknown(file, "", key, set(RUN_KEYS) | SECTION_KEYS | set(setting_keys_))
+    # Refuse a grid too large to expand before a single axis is drawn or multiplied.
+    n_settings = count_settings(doc)
+    if n_settings > MAX_SETTINGS:
+        raise SweepError(f"{file}: the grid and random axes expand to {n_settings:,} settings; at most {MAX_SETTINGS:,}")
+    run = {k: doc[k] for k in RUN_KEYS if k in doc}
+    for k, v in (overrides or {}).items():
+        if v is not None:
+            run[k] = v
+    for k, v in run.items():
+        typ = RUN_KEYS[k]
+        ok = isinstance(v, typ) and not isinstance(v, bool) or (typ is float and isinstance(v, int) and not isinstance(v, bool))
+        if not ok:
+            raise SweepError(f"{file}: {k} = {v!r}: must be {'a number' if typ is float else 'an integer' if typ is int else 'a string'}")
+    stem = FsPath(file).stem if file != "<sweep>" else "sweep"
+    name = run.get("name", stem)
+    try:  # the name becomes a folder under runs/: one safe path component
+        check_name(name, "name")
+    except ValueError as e:
+        raise SweepError(f"{file}: {e}") from None
+    seed = run.get("seed", 0)
+    if not 0 <= seed < 2**32:
+        raise SweepError(f"{file}: seed = {seed!r}: must lie in [0, 2**32)")
+    trajectories = run.get("trajectories", 256)
+    if trajectories < 1:
+        raise SweepError(f"{file}: trajectories = {trajectories!r}: must be >= 1 (an empty batch runs nothing)")
+    if trajectories > 2**31 - 1:
+        raise SweepError(f"{file}: trajectories = {trajectories!r}: must be <= 2**31 - 1 (ids are int32)")
+    dt = float(run.get("dt", 0.01))
+    if not (math.isfinite(dt) and dt > 0):
+        raise SweepError(f"{file}: dt = {dt!r}: must be > 0")
+    if "steps" in run and "duration" in run:
+        raise SweepError(f"{file}: give either steps or duration, not both")
+    if "steps" in run:
+        steps = run["steps"]
+    else:
+        duration = float(run.get("duration", 30.0))
+        if not (math.isfinite(duration) and duration > 0):
+            raise SweepError(f"{file}: duration = {duration!r}: must be > 0")
+        ratio = duration / dt
+        if not ratio < MAX_STEPS:  # also catches inf: round() would overflow
+            raise SweepError(f"{file}: duration = {duration!r} / dt = {dt!r}: more than {MAX_STEPS:,} steps")
+        steps = int(round(ratio)) + 1
+    if steps < 2:
+        raise SweepError(f"{file}: steps = {steps!r}: T must be >= 2")
+    if steps > MAX_STEPS:
+        raise SweepError(f"{file}: steps = {steps!r}: T must be <= {MAX_STEPS:,} (steps are counted in int32)")
+    hold = float(run.get("hold", DEFAULT_HOLD))
+    if not hold >= 0:  # NaN too; inf is allowed
+        raise SweepError(f"{file}: hold = {hold!r}: must be >= 0 s (inf: every run lasts the whole duration)")
+    dtype = run.get("dtype", "float32")
+    if dtype not in ("float32", "float64"):
+        raise SweepError(f"{file}: dtype = {dtype!r}: must be \"float32\" or \"float64\"")
+    chunk = run.get("chunk_size", 4096)
+    if chunk < 1:
+        raise SweepError(f"{file}: chunk_size = {chunk!r}: must be >= 1")
+    worst = run.get("worst", 5)
+    if worst < 0:
+        raise SweepError(f"{file}: worst = {worst!r}: must be >= 0")
+
+    if "family" in doc and "families" in doc:
+        raise SweepError(f"{file}: give either [family] or [[families]], not both")
+    if "families" in doc:
+        if not isinstance(doc["families"], list) or not doc["families"]:
+            raise SweepError(f"{file}: families must be a non-empty array of tables")
+        fams = tuple(_family(file, f"families[{i}]", t) for i, t in enumerate(doc["families"]))
+    else:
+        fams = (_family(file, "family", doc.get("family", {"name": "seed_like"})),)
+    names = [f.name for f in fams]
+    if len(set(names)) != len(names):
+        raise SweepError(f"{file}: families: each family may appear once, got {names}")
+
+    if dtype == "float32":  # a value that is finite here must not become inf in the kernel
+        _check_float32(file, fams)
+    rng = np.random.default_rng(seed)
+    base_table = doc.get("settings", {})
+    if not isinstance(base_table, dict):
+        raise SweepError(f"{file}: settings = {base_table!r}: must be a table")
+    for k in base_table:
+        if k not in setting_keys_:
+            _unknown(file, "settings.", k, setting_keys_)
+    base, _ = _axes(file, "settings.", base_table, rng)
+    top = {k: doc[k] for k in doc if k in setting_keys_ or k in ("grid", "random")}
+    groups = doc.get("group")
+    if groups is None:
+        groups = [top]
+    elif top:
+        raise SweepError(f"{file}: with [[group]] tables, put grid/random/setting keys inside the groups (found {sorted(top)} at the top level)")
+    if not isinstance(groups, list) or not groups:
+        raise SweepError(f"{file}: group must be a non-empty array of tables")
+    settings = []
+    for gi, g in enumerate(groups):
+        prefix = f"group[{gi}]." if "group" in doc else ""
+        if not isinstance(g, dict):
+            raise SweepError(f"{file}: {prefix or 'group'} must be a table")
+        fixed, axes = _axes(file, prefix, g, rng)
+        label = g.get("label", f"group {gi}") if "group" in doc else ""
+        if not isinstance(label, str):
+            raise SweepError(f"{file}: {prefix}label = {label!r}: must be a string")
+        keys = [k for k, _ in axes]
+        if len(set(keys)) != len(keys):
+            raise SweepError(f"{file}: {prefix}: axis given twice among {keys}")
+        both = sorted(set(keys) & set(fixed))
+        if both:
+            raise SweepError(f"{file}: {prefix}{both[0]} is given both as a fixed value and as an axis")
+        for combo in itertools.product(*[v for _, v in axes]):
+            s = {**base, **fixed, **dict(zip(keys, combo)), "label": label}
+            method = s.get("method", DEFAULT_METHOD)
+            for k in s:
+                owner = setting_keys_.get(k, (None, None))[1]
+                if owner is not None and owner != method:
+                    raise SweepError(f"{file}: {prefix}{k} = {s[k]!r}: a parameter of method {owner!r}, "
+                                     f"but this setting's method is {method!r}")
+            settings.append(s)
+    if dtype == "float32":
+        _check_float32(file, settings)
+    return Sweep(name=name, description=str(run.get("description", "")), seed=seed, trajectories=trajectories,
+                 dt=dt, steps=steps, dtype=dtype, chunk_size=chunk, worst=worst, families=fams,
+                 settings=tuple(settings), source=text, path=file, hold=hold)
+
+
+def load_sweep(path, overrides: dict | None = None) -> Sweep:
+    """Read and validate a sweep file."""
+    p = FsPath(path)
+    if not p.is_file():
+        raise SweepError(f"{path}: no such sweep file")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise SweepError(f"{path}: not UTF-8 text (byte {e.object[e.start]:#04x} at offset {e.start})") from None
+    return parse_sweep(text, str(p), overrides)
+
+
+def to_settings(s: dict) -> Settings:
+    """The :class:`Settings` of one setting dict (keys of :func:`setting_keys`; absent
+    keys keep the declared defaults)."""
+    return settings_from(s)
