@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     user_errors = (jaxik.RunError, jaxik.SweepError, dist.DistributedError, ValueError)
     try:  # everything is checked before JAX starts or anything is compiled
         C.check_cli_args(args)
-        sweep = jaxik.load_sweep(args.sweep, {"trajectories": args.trajectories, "seed": args.seed, "dtype": args.dtype})
+        sweep = C.cli_sweep(args, str(DEFAULT_SWEEP))
         out = Path(args.resume or args.out) if (args.resume or args.out) else C.default_out(sweep)
         if not (args.distributed or args.coordinator):  # several processes: process 0 checks after the handshake
             out = C.preflight(sweep, out, resume=bool(args.resume), force=args.force, max_rows=args.max_rows)
@@ -66,7 +66,7 @@ def main(argv=None) -> int:
         return fail(e)
     except KeyboardInterrupt:
         print(f"\ninterrupted: finished chunks are kept in {out}/parts; complete the run with\n"
-              f"  python run_sweep.py {args.sweep} --resume {out}", file=sys.stderr)
+              f"  python run_sweep.py --resume {out}", file=sys.stderr)
         return 130
     finally:
         warnings.showwarning = shown

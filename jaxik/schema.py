@@ -9,6 +9,7 @@ import numpy as np
 from jaxik import methods
 from jaxik.core._params import DEFAULT_METHOD, Settings
 from jaxik.paths._families import FAMILIES, Orientation
+from jaxik.runs._sweep import RunKeys
 from jaxik.core._schema import (
     INDICATOR_NAMES,
     Range,
@@ -59,9 +60,13 @@ def settings_markdown() -> str:
     """The text of ``docs/settings.md``, generated from the declarations."""
     out = ["# Setting keys", "",
            "Generated from the parameter declarations (`python -m jaxik.schema > docs/settings.md`);",
-           "do not edit by hand. A sweep file may give every key below at the top level, in",
-           "`[settings]`, in a `[[group]]` or as a grid / random axis (numbers only).", "",
-           "## Settings", ""]
+           "do not edit by hand. A sweep file gives the run-level keys at its top level; every other",
+           "key below may be given at the top level, in `[settings]`, in a `[[group]]` or as a grid /",
+           "random axis (numbers only).", "",
+           "## Run-level keys", "",
+           "At the top level of a sweep file only; `run_sweep.py --trajectories/--seed/--dtype` override them.", ""]
+    out += _table(specs(RunKeys))
+    out += ["", "## Settings", ""]
     out += _table([s for _, s in leaves(Settings)])
     for m in methods.registered():
         out += ["", f"## Method `{m.name}`", "", m.doc.strip().splitlines()[0] if m.doc else ""]

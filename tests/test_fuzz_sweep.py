@@ -25,7 +25,7 @@ import jaxik
 from jaxik import SweepError
 from jaxik.runs import _orchestrate as R
 from jaxik.runs._folder import FolderError, count_settings
-from jaxik.runs._sweep import RUN_KEYS, setting_keys
+from jaxik.runs._sweep import RUN_SPECS, setting_keys
 
 # JAXIK_FUZZ_EXAMPLES=5000 searches deeper (by hand); the suite's default stays small.
 # derandomize: the suite runs the same examples every time (no flaky CI); a deeper
@@ -221,7 +221,7 @@ def documents(draw):
             node = doc
             for k in where:
                 node = node[k]
-            node[draw(st.one_of(st.sampled_from(SETTING_NAMES + sorted(RUN_KEYS) + ["grid", "random", "group",
+            node[draw(st.one_of(st.sampled_from(SETTING_NAMES + sorted(RUN_SPECS) + ["grid", "random", "group",
                                                                                     "family", "label"]), text))] = draw(
                 st.one_of(hostile, good_setting(draw(st.sampled_from(SETTING_NAMES)))))
         elif op == 3 and paths:
@@ -231,7 +231,7 @@ def documents(draw):
                 node = node[k]
             del node[p[-1]]
         else:  # a run-level key with a hostile value
-            doc[draw(st.sampled_from(sorted(RUN_KEYS)))] = draw(st.one_of(hostile, st.sampled_from(
+            doc[draw(st.sampled_from(sorted(RUN_SPECS)))] = draw(st.one_of(hostile, st.sampled_from(
                 [2**31, 2**32, 10**12, 1e308, 1e-320, 5e-324, -0.0])))
     return doc
 

@@ -24,7 +24,7 @@ field's key (all elements) and ``item.format(i)`` for i = 1..n), ``int`` and ``b
 (strict: a bool is no int, a float no int), ``choice`` (one of ``choices``),
 ``indicators`` (a set of the names ``INDICATOR_NAMES``, stored as a boolean mask; the
 empty set is allowed everywhere: J = max over no indicator is −∞, so the relay hovers
-(the one rule for the sweep and :class:`GeneratorParams`), ``interval`` (a (low, high)
+(the one rule for the sweep and :class:`GeneratorParams`), ``text`` (a string), ``interval`` (a (low, high)
 pair of numbers for path families), ``point`` (three numbers, e.g. a box centre; ``range``
 bounds each) and ``method`` (a name of :mod:`jaxik.methods`).
 """
@@ -52,9 +52,10 @@ class Range:
     hi: float | None = None
     lo_open: bool = False
     hi_open: bool = False
+    finite: bool = True  # False: an infinite value within the bounds is valid too (NaN never)
 
     def contains(self, x: float) -> bool:
-        if not math.isfinite(x):
+        if math.isnan(x) or (self.finite and not math.isfinite(x)):
             return False
         if self.lo is not None and (x <= self.lo if self.lo_open else x < self.lo):
             return False
@@ -108,7 +109,7 @@ class Spec:
         return self.default
 
 
-KINDS = ("float", "int", "bool", "choice", "indicators", "interval", "point", "method")
+KINDS = ("float", "int", "bool", "choice", "indicators", "interval", "point", "method", "text")
 
 
 def param(default, *, range: Range | None = None, unit: str = "", doc: str, kind: str = "float",  # noqa: A002
@@ -225,7 +226,7 @@ def check_value(where: str, s: Spec, value):
         if not _is_number(value):
             raise ValueError(f"{where} = {value!r}: must be a number")
         value = float(value)
-        if not math.isfinite(value) or (s.range is not None and not s.range.contains(value)):
+        if not (s.range or Range()).contains(value):
             raise ValueError(f"{where} = {value!r}: out of range, must lie in {(s.range or Range()).text()}")
         return value
     if s.kind == "int":
@@ -238,6 +239,10 @@ def check_value(where: str, s: Spec, value):
         if not isinstance(value, (bool, np.bool_)):
             raise ValueError(f"{where} = {value!r}: must be true or false")
         return bool(value)
+    if s.kind == "text":
+        if not isinstance(value, str):
+            raise ValueError(f"{where} = {value!r}: must be a string")
+        return value
     if s.kind == "choice":
         if value not in s.choices:
             raise ValueError(f"{where} = {value!r}: must be one of {list(s.choices)}")

@@ -344,6 +344,27 @@ def _join_timeout_message(coordinator, num_processes, process_id, timeout_s) -> 
             f"the {num_processes} processes must be started with the same --coordinator and --num-processes")
 
 
+def check_process_args(coordinator: str | None, num_processes: int | None, process_id: int | None,
+                       mode: str | None) -> bool:
+    """The multi-process options, checked before JAX starts (:class:`DistributedError`);
+    returns whether they ask for several processes."""
+    if mode not in (None, "auto"):
+        raise DistributedError(f"--distributed {mode!r}: the only mode is 'auto'")
+    given = any(v is not None for v in (coordinator, num_processes, process_id))
+    if given:
+        if coordinator is None or num_processes is None or process_id is None:
+            raise DistributedError("a multi-process run needs --coordinator, --num-processes and --process-id together")
+        if num_processes < 1:
+            raise DistributedError(f"--num-processes {num_processes}: must be >= 1")
+        if not 0 <= process_id < num_processes:
+            raise DistributedError(f"--process-id {process_id}: must lie in [0, {num_processes})")
+        try:
+            split_address(coordinator)
+        except ValueError as e:
+            raise DistributedError(f"--coordinator: {e}") from None
+    return given or mode is not None
+
+
 def start(coordinator: str | None = None, num_processes: int | None = None, process_id: int | None = None,
           mode: str | None = None, timeout_s: float = 60, device: str | None = None) -> Group:
     """Select the platform, join the multi-process runtime if asked, and start JAX's backends.
@@ -370,19 +391,7 @@ def start(coordinator: str | None = None, num_processes: int | None = None, proc
                                    "backends: run it as its own process")
         check_devices(device)
         return Group(timeout_s=timeout_s)
-    if mode not in (None, "auto"):
-        raise DistributedError(f"--distributed {mode!r}: the only mode is 'auto'")
-    if coordinator is not None:
-        if num_processes is None or process_id is None:
-            raise DistributedError("a multi-process run needs --coordinator, --num-processes and --process-id together")
-        if num_processes < 1:
-            raise DistributedError(f"--num-processes {num_processes}: must be >= 1")
-        if not 0 <= process_id < num_processes:
-            raise DistributedError(f"--process-id {process_id}: must lie in [0, {num_processes})")
-        try:
-            split_address(coordinator)
-        except ValueError as e:
-            raise DistributedError(f"--coordinator: {e}") from None
+    check_process_args(coordinator, num_processes, process_id, mode)
     select_device(device, coordinator, num_processes)
     group = Group(timeout_s=timeout_s)
     if multi:

@@ -38,7 +38,7 @@ from jaxik.runs import _folder
 from jaxik.runs._folder import FolderError, PartSpec
 from jaxik.runs._outputs import FOLDER_FILES, Output, Products
 from jaxik.runs._provenance import compile_seconds, environment, git_dirty, output_sizes, peak_rss_mb, write_meta
-from jaxik.runs._sweep import Sweep, load_sweep
+from jaxik.runs._sweep import OVERRIDE_KEYS, Sweep, SweepError, load_sweep
 from jaxik.stats._stats import RATES, REALS, SPREADS, summarize
 
 PARTS = _folder.PARTS
@@ -78,6 +78,36 @@ def part_specs(sweep: Sweep) -> list[PartSpec]:
     return _folder.expected_parts([f.name for f in sweep.families], plan.n_rows, plan.chunk_size)
 
 
+def folder_sweep(out: FsPath, overrides: dict | None = None) -> Sweep:
+    """The sweep a run folder holds: its ``sweep.toml`` with the run-level overrides its
+    ``meta.json`` recorded (a copied or moved folder resumes from itself alone)."""
+    try:
+        recorded = json.loads((out / "meta.json").read_text())
+    except (OSError, ValueError):
+        recorded = {}
+    recorded = recorded if isinstance(recorded, dict) else {}
+    given = {k: recorded.get(k) for k in OVERRIDE_KEYS} | {k: v for k, v in (overrides or {}).items() if v is not None}
+    return load_sweep(out / "sweep.toml", given)
+
+
+def _difference(out: FsPath, sweep: Sweep) -> str:
+    """Which run-level value, family or setting differs between the folder's sweep and ``sweep``."""
+    try:
+        theirs = folder_sweep(out)
+    except (SweepError, OSError):
+        return ""
+    for f in ("seed", "trajectories", "dt", "steps", "dtype", "chunk_size", "hold", "families", "settings"):
+        a, b = getattr(theirs, f), getattr(sweep, f)
+        if a != b:
+            if f == "settings" and len(a) == len(b):
+                i = next(i for i, (x, y) in enumerate(zip(a, b)) if x != y)
+                k = next(k for k in sorted(set(a[i]) | set(b[i])) if a[i].get(k) != b[i].get(k))
+                return f"; setting {i} differs in {k}: {a[i].get(k)!r} in the folder, {b[i].get(k)!r} here"
+            shown = (lambda v: f"{len(v)} settings") if f == "settings" else repr
+            return f"; {f} differs: {shown(a)} in the folder, {shown(b)} here"
+    return ""
+
+
 def check_resume_folder(out: FsPath, sweep: Sweep) -> None:
     """That ``out`` holds this sweep's ``meta.json`` and a ``parts/`` folder (``RunError``)."""
     meta = out / "meta.json"
@@ -93,8 +123,9 @@ def check_resume_folder(out: FsPath, sweep: Sweep) -> None:
         raise RunError(f"--resume {out}: meta.json holds no sweep fingerprint (not written by jaxik, or damaged); "
                        "nothing was changed")
     if fp != sweep.fingerprint():
-        raise RunError(f"--resume {out}: the folder was written by a different sweep "
-                       f"(fingerprint {fp}, this sweep {sweep.fingerprint()}); nothing was changed")
+        raise RunError(f"--resume {out}: the folder was written by a different sweep (fingerprint {fp}, this sweep "
+                       f"{sweep.fingerprint()}{_difference(out, sweep)}): {out / 'sweep.toml'} is not {sweep.path}; "
+                       f"pass --resume {out} alone to complete it from its own sweep.toml; nothing was changed")
     if not (out / PARTS).is_dir():
         raise RunError(f"--resume {out}: no {PARTS}/ folder, so there is nothing to resume; start a new run with "
                        f"--out (or --force {out}); nothing was changed")
@@ -288,7 +319,8 @@ def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, ove
     and the given ``outputs`` (what ``run_sweep.py`` does with the report and the recording).
 
     Args:
-        sweep: a sweep file's path or a :class:`jaxik.sweeps.Sweep`.
+        sweep: a sweep file's path or a :class:`jaxik.sweeps.Sweep`; None with ``resume``:
+            the folder's own ``sweep.toml`` (:func:`folder_sweep`).
         out: the output folder (default ``runs/<name>-<timestamp>``, which never
             resolves outside ``runs/``); with ``resume``, the folder to complete (same
             sweep: its fingerprint is checked, every part verified).
@@ -323,7 +355,11 @@ def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, ove
     for o in outputs:
         if not all(hasattr(o, a) for a in ("name", "files", "stage", "start", "write")):
             raise RunError(f"outputs: {o!r} is not an output (name, files, stage, start, write)")
-    if not isinstance(sweep, Sweep):
+    if sweep is None:
+        if not resume or out is None:
+            raise RunError("sweep: give a sweep file or a Sweep (or resume=True with the folder: out)")
+        sweep = folder_sweep(FsPath(out), overrides)
+    elif not isinstance(sweep, Sweep):
         sweep = load_sweep(sweep, overrides)
     elif overrides:
         raise RunError("overrides apply to a sweep file; pass them to jaxik.load_sweep for a Sweep")

@@ -55,8 +55,7 @@ from jaxik.runs._folder import check_name, count_settings
 from jaxik.paths._families import FAMILIES, Orientation, family_from_name
 from jaxik.core._params import DEFAULT_METHOD, Settings
 from jaxik.core import _registry as _methods
-from jaxik.core._schema import leaves, specs
-from jaxik.core._schema import check_value
+from jaxik.core._schema import Range, above, check_value, closed, leaves, param, specs
 from jaxik.batch._table import settings_from
 
 
@@ -77,22 +76,52 @@ def setting_keys() -> dict[str, tuple]:
     return keys
 
 
-RUN_KEYS = {
-    "name": str, "description": str, "seed": int, "trajectories": int, "dt": float,
-    "duration": float, "steps": int, "dtype": str, "chunk_size": int, "worst": int, "hold": float,
-}
-# Seconds a run goes on after its path's end (issue 12 item 3): the tool holds still at the
-# last pose, long enough to see the arm settle, short enough that per-run figures and
-# time-based rates are not dominated by standing still.
-DEFAULT_HOLD = 1.0
+# The kernel counts steps in int32, and trajectory ids are int32.
+MAX_STEPS = 2**31 - 1
+MAX_IDS = 2**31 - 1
+
+
+@dataclass(frozen=True)
+class RunKeys:
+    """The run-level keys of a sweep file (its top level), one declaration each: the
+    defaults, ranges and docs of docs/settings.md, the checks of :func:`parse_sweep` and
+    of its ``overrides``, and ``run_sweep.py``'s override flags are all derived from them."""
+
+    name: str = param("", kind="text", doc="the sweep's name, the folder runs/<name>-<timestamp> (default: the "
+                      "file's stem; one safe path component)")
+    description: str = param("", kind="text", doc="free text describing the sweep")
+    seed: int = param(0, kind="int", range=Range(0, 2**32, hi_open=True),
+                      doc="PRNG seed of the path families and the random axes")
+    trajectories: int = param(256, kind="int", range=closed(1, MAX_IDS),
+                              doc="trajectories per setting and family (ids are int32)")
+    dt: float = param(0.01, range=above(0.0), unit="s", doc="time step")
+    duration: float = param(30.0, range=above(0.0), unit="s",
+                            doc="the longest run: steps = round(duration / dt) + 1 (or give steps)")
+    steps: int = param(3001, kind="int", range=closed(2, MAX_STEPS),
+                       doc="time steps T of the longest run, instead of duration (default: from duration)")
+    # Seconds a run goes on after its path's end (issue 12 item 3): the tool holds still at
+    # the last pose, long enough to see the arm settle, short enough that per-run figures
+    # and time-based rates are not dominated by standing still.
+    hold: float = param(1.0, range=Range(0.0, None, finite=False), unit="s",
+                        doc="a run ends hold s after its path's end, at the latest at duration (inf: every "
+                            "run lasts duration)")
+    dtype: str = param("float32", kind="choice", choices=("float32", "float64"), doc="floating-point precision")
+    chunk_size: int = param(4096, kind="int", range=closed(1, None),
+                            doc="rows per chunk (one part file; rows do not depend on it)")
+    worst: int = param(5, kind="int", range=closed(0, None),
+                       doc="trajectories re-simulated with full histories into the recording")
+
+
+RUN_SPECS = {s.key: s for s in specs(RunKeys)}
+# The run-level keys that run_sweep.py overrides with a flag of the same name (--trajectories, ...).
+OVERRIDE_KEYS = ("trajectories", "seed", "dtype")
+DEFAULT_HOLD = RUN_SPECS["hold"].default
 SECTION_KEYS = {"family", "families", "group", "grid", "random", "settings"}
 GROUP_KEYS = {"label", "grid", "random"}
 RANDOM_KEYS = {"dist", "low", "high", "count"}
 # Settings are expanded into Python dicts and Settings (measured < 4 KB each, see
 # jaxik.runs._folder.SETTING_BYTES): 10**6 of them stay within a few GB.
 MAX_SETTINGS = 10**6
-# The kernel counts steps in int32.
-MAX_STEPS = 2**31 - 1
 
 
 @dataclass(frozen=True)
@@ -248,74 +277,51 @@ def _check_float32(file: str, items) -> None:
                                          "use dtype = \"float64\" or a smaller value")
 
 
-def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None) -> Sweep:
-    """Validate a sweep's TOML text (plus CLI ``overrides`` of run-level keys)."""
+def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None,
+                override_prefix: str = "overrides.") -> Sweep:
+    """Validate a sweep's TOML text, plus ``overrides`` of its run-level keys (:class:`RunKeys`;
+    a None value keeps the file's). Errors name the file, the key and the value; an
+    override's key is written ``override_prefix + key`` (``run_sweep.py`` passes ``"--"``)."""
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise SweepError(f"{file}: not valid TOML: {e}") from None
     setting_keys_ = setting_keys()
     for key in doc:
-        if key not in RUN_KEYS and key not in SECTION_KEYS and key not in setting_keys_:
-            _unknown(file, "", key, set(RUN_KEYS) | SECTION_KEYS | set(setting_keys_))
+        if key not in RUN_SPECS and key not in SECTION_KEYS and key not in setting_keys_:
+            _unknown(file, "", key, set(RUN_SPECS) | SECTION_KEYS | set(setting_keys_))
     # Refuse a grid too large to expand before a single axis is drawn or multiplied.
     n_settings = count_settings(doc)
     if n_settings > MAX_SETTINGS:
         raise SweepError(f"{file}: the grid and random axes expand to {n_settings:,} settings; at most {MAX_SETTINGS:,}")
-    run = {k: doc[k] for k in RUN_KEYS if k in doc}
-    for k, v in (overrides or {}).items():
-        if v is not None:
-            run[k] = v
-    for k, v in run.items():
-        typ = RUN_KEYS[k]
-        ok = isinstance(v, typ) and not isinstance(v, bool) or (typ is float and isinstance(v, int) and not isinstance(v, bool))
-        if not ok:
-            raise SweepError(f"{file}: {k} = {v!r}: must be {'a number' if typ is float else 'an integer' if typ is int else 'a string'}")
-    stem = FsPath(file).stem if file != "<sweep>" else "sweep"
-    name = run.get("name", stem)
+    run = {}
+    for where, k, v in [(k, k, doc[k]) for k in RUN_SPECS if k in doc] + [
+            (f"{override_prefix}{k}", k, v) for k, v in (overrides or {}).items() if v is not None]:
+        if k not in RUN_SPECS:
+            _unknown(file if not where.startswith(override_prefix) else "overrides", override_prefix, k, RUN_SPECS)
+        try:
+            run[k] = check_value(where, RUN_SPECS[k], v)
+        except ValueError as e:
+            raise SweepError(f"{file}: {e}") from None
+    if "steps" in run and "duration" in run:
+        raise SweepError(f"{file}: give either steps or duration, not both")
+    value = lambda k: run.get(k, RUN_SPECS[k].default)  # noqa: E731
+    name = run["name"] if "name" in run else (FsPath(file).stem if file != "<sweep>" else "sweep")
     try:  # the name becomes a folder under runs/: one safe path component
         check_name(name, "name")
     except ValueError as e:
         raise SweepError(f"{file}: {e}") from None
-    seed = run.get("seed", 0)
-    if not 0 <= seed < 2**32:
-        raise SweepError(f"{file}: seed = {seed!r}: must lie in [0, 2**32)")
-    trajectories = run.get("trajectories", 256)
-    if trajectories < 1:
-        raise SweepError(f"{file}: trajectories = {trajectories!r}: must be >= 1 (an empty batch runs nothing)")
-    if trajectories > 2**31 - 1:
-        raise SweepError(f"{file}: trajectories = {trajectories!r}: must be <= 2**31 - 1 (ids are int32)")
-    dt = float(run.get("dt", 0.01))
-    if not (math.isfinite(dt) and dt > 0):
-        raise SweepError(f"{file}: dt = {dt!r}: must be > 0")
-    if "steps" in run and "duration" in run:
-        raise SweepError(f"{file}: give either steps or duration, not both")
+    seed, trajectories, dt, hold, dtype = (value(k) for k in ("seed", "trajectories", "dt", "hold", "dtype"))
+    chunk, worst = value("chunk_size"), value("worst")
     if "steps" in run:
         steps = run["steps"]
     else:
-        duration = float(run.get("duration", 30.0))
-        if not (math.isfinite(duration) and duration > 0):
-            raise SweepError(f"{file}: duration = {duration!r}: must be > 0")
-        ratio = duration / dt
+        ratio = value("duration") / dt
         if not ratio < MAX_STEPS:  # also catches inf: round() would overflow
-            raise SweepError(f"{file}: duration = {duration!r} / dt = {dt!r}: more than {MAX_STEPS:,} steps")
+            raise SweepError(f"{file}: duration = {value('duration')!r} / dt = {dt!r}: more than {MAX_STEPS:,} steps")
         steps = int(round(ratio)) + 1
-    if steps < 2:
-        raise SweepError(f"{file}: steps = {steps!r}: T must be >= 2")
-    if steps > MAX_STEPS:
-        raise SweepError(f"{file}: steps = {steps!r}: T must be <= {MAX_STEPS:,} (steps are counted in int32)")
-    hold = float(run.get("hold", DEFAULT_HOLD))
-    if not hold >= 0:  # NaN too; inf is allowed
-        raise SweepError(f"{file}: hold = {hold!r}: must be >= 0 s (inf: every run lasts the whole duration)")
-    dtype = run.get("dtype", "float32")
-    if dtype not in ("float32", "float64"):
-        raise SweepError(f"{file}: dtype = {dtype!r}: must be \"float32\" or \"float64\"")
-    chunk = run.get("chunk_size", 4096)
-    if chunk < 1:
-        raise SweepError(f"{file}: chunk_size = {chunk!r}: must be >= 1")
-    worst = run.get("worst", 5)
-    if worst < 0:
-        raise SweepError(f"{file}: worst = {worst!r}: must be >= 0")
+        if steps < 2:
+            raise SweepError(f"{file}: duration = {value('duration')!r} / dt = {dt!r}: {steps} step, T must be >= 2")
 
     if "family" in doc and "families" in doc:
         raise SweepError(f"{file}: give either [family] or [[families]], not both")
@@ -373,13 +379,13 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None)
             settings.append(s)
     if dtype == "float32":
         _check_float32(file, settings)
-    return Sweep(name=name, description=str(run.get("description", "")), seed=seed, trajectories=trajectories,
+    return Sweep(name=name, description=value("description"), seed=seed, trajectories=trajectories,
                  dt=dt, steps=steps, dtype=dtype, chunk_size=chunk, worst=worst, families=fams,
                  settings=tuple(settings), source=text, path=file, hold=hold)
 
 
-def load_sweep(path, overrides: dict | None = None) -> Sweep:
-    """Read and validate a sweep file."""
+def load_sweep(path, overrides: dict | None = None, override_prefix: str = "overrides.") -> Sweep:
+    """Read and validate a sweep file (:func:`parse_sweep`)."""
     p = FsPath(path)
     if not p.is_file():
         raise SweepError(f"{path}: no such sweep file")
@@ -387,7 +393,7 @@ def load_sweep(path, overrides: dict | None = None) -> Sweep:
         text = p.read_text(encoding="utf-8")
     except UnicodeDecodeError as e:
         raise SweepError(f"{path}: not UTF-8 text (byte {e.object[e.start]:#04x} at offset {e.start})") from None
-    return parse_sweep(text, str(p), overrides)
+    return parse_sweep(text, str(p), overrides, override_prefix)
 
 
 def to_settings(s: dict) -> Settings:
