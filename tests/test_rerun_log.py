@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import uuid
 from collections import defaultdict
 
 import jax
@@ -187,7 +188,7 @@ def test_run_signals(case, store):
 def test_run_scene(case, store):
     fixed, relay, traj, arm = case["fixed"], case["relay"], case["traj"], case["arm"]
     end = rerun_log.logged_steps(relay)
-    ks = jaxik.outputs._rerun._scene_index(end, DT)
+    ks = jaxik.outputs._rerun_run._scene_index(end, DT)
     assert ks[0] == 0 and ks[-1] == end - 1 and np.all(np.diff(ks)[:-1] == round(1 / (rerun_log.SCENE_HZ * DT)))
     idx, strips = _temporal(store, f"/{RELAY}/scene/arm/program", "LineStrips3D:strips")
     assert len(strips) == len(ks) and all(len(s) == 1 and len(s[0]) == 5 for s in strips)
@@ -322,8 +323,6 @@ def _blueprint_tree(path):
                 vals = [v for v in rb.column(col).to_pylist() if v is not None]
                 if vals:
                     ent[chunk.entity_path][col] = vals[-1]
-    import uuid
-
     (root,) = ent["/viewport"]["ViewportBlueprint:root_container"]  # a UUID as 16 bytes
     return ent, f"/container/{uuid.UUID(bytes=bytes(root))}"
 

@@ -15,19 +15,23 @@ float32 its integer, boolean and stop columns do and its real ones agree to roun
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import jax
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
+
 from jaxik.runs._sweep import SweepError, load_sweep
 from jaxik.batch._table import metrics_columns
 from jaxik.core import _registry as _methods
-from jaxik.outputs import _rerun as rerun_log
 from jaxik.outputs._recording import drive_limits, replay_entries
+from jaxik.outputs._rerun_write import write_recording
 from jaxik.methods import _oracle
 from jaxik.batch._replay import plan_run
 
@@ -102,9 +106,6 @@ def inspect_row(folder, trajectory: int, setting: int, *, family: str | None = N
 
     Raises :class:`InspectError` for a bad folder or a row it does not hold.
     """
-    import pyarrow.parquet as pq
-
-
     folder = Path(folder)
     sweep = _load(folder)
     names = [f.name for f in sweep.families]
@@ -154,8 +155,8 @@ def inspect_row(folder, trajectory: int, setting: int, *, family: str | None = N
             summary_md += _oracle_md(orc)
     out = Path(out) if out is not None else folder / "inspect" / f"{family}-{trajectory}-s{setting}.rrd"
     out.parent.mkdir(parents=True, exist_ok=True)
-    rerun_log.write_recording(out, trajectories=entries, pairs=pairs, findings_md=summary_md,
-                              recording_name=f"jaxik inspect {sweep.name}: {tag}")
+    write_recording(out, trajectories=entries, pairs=pairs, findings_md=summary_md,
+                    recording_name=f"jaxik inspect {sweep.name}: {tag}")
     return Inspection(path=out, row=row, replayed=replayed, differences=diff, oracle=orc)
 
 
@@ -215,9 +216,6 @@ def format_inspection(ins: Inspection) -> str:
 
 
 def main(argv=None) -> int:
-    import argparse
-    import sys
-
     p = argparse.ArgumentParser(prog="python -m jaxik.inspect",
                                 description="Re-run one row of a run folder with full histories into its own "
                                             "Rerun recording, and check it against runs.parquet.")

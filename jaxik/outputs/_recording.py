@@ -3,7 +3,7 @@
 It re-runs the worst trajectories with full histories under the representative fixed
 base and relay (the report's choice, :func:`jaxik.stats.reference_pair`), the
 worst-regret paths when the sweep has an oracle, and the seed's scenario, and logs them
-with the sweep's overview and the report's findings (:mod:`jaxik.outputs._rerun`).
+with the sweep's overview and the report's findings (:mod:`jaxik.outputs._rerun_write`).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import pandas as pd
 
 from jaxik.batch._replay import replay_rows
 from jaxik.engine._simulate import simulate
-from jaxik.outputs import _rerun as rerun_log
+from jaxik.outputs._rerun_write import write_recording
 from jaxik.outputs._scenario import paper_scenario
 from jaxik.paths._draw import sample_paths
 from jaxik.runs._outputs import Products
@@ -46,6 +46,41 @@ def worst_rows(runs: pd.DataFrame, setting: int | None, k: int) -> pd.DataFrame:
     rows = runs if setting is None else runs[runs["setting"] == setting]
     order = rows.assign(_ok=rows["clean"].astype(int)).sort_values(["_ok", "contour_max"], ascending=[True, False])
     return order.head(k)
+
+
+# Issue 9: the worst-regret paths. These only choose rows and build the ``trajectories`` /
+# ``pairs`` entries that write_recording logs with log_run.
+def regret_rows(runs, relay_setting: int, k: int):
+    """The ``k`` worst-regret paths: oracle-feasible, but the relay setting's run not clean.
+
+    Worst first = the paths with the most margin the relay threw away, i.e. the least
+    ``J_star`` (the best base motion kept every indicator lowest), per family. Empty
+    when the runs table has no oracle rows.
+    """
+    if "feasible" not in runs or not (runs["method"] == "oracle").any() or k <= 0:
+        return pd.DataFrame(columns=["family", "trajectory", "J_star"])
+    orc = runs[runs["method"] == "oracle"]
+    orc = orc[orc["setting"] == orc["setting"].min()]
+    orc = orc[orc["feasible"].astype(float) == 1.0][["family", "trajectory", "J_star"]]
+    rel = runs[(runs["setting"] == relay_setting) & ~runs["clean"].astype(bool)][["family", "trajectory"]]
+    both = orc.merge(rel, on=["family", "trajectory"])
+    return both.sort_values(["J_star", "family", "trajectory"]).head(k).reset_index(drop=True)
+
+
+def regret_entries(rows, relay, oracle_settings, replay):
+    """``(trajectories, pairs)`` for :func:`write_recording`: each regret path with the
+    oracle's plan (``simulate`` of an ``oracle`` setting replays it through the shared
+    step) beside the relay's motion. ``replay(family, trajectory, settings) -> (Trajectory, Run)``."""
+    trajs, pairs = [], []
+    for rank, row in enumerate(rows.itertuples()):
+        base = f"regret/{rank + 1}-{row.family}-{row.trajectory}"
+        for name, st in (("oracle", oracle_settings), ("relay", relay)):
+            traj, run = replay(row.family, int(row.trajectory), st)
+            label = f"{row.family} #{row.trajectory} ({name}), regret rank {rank + 1}, J* = {row.J_star:.3f}"
+            trajs.append((f"{base}/{name}", run, traj, st.arm, float(np.asarray(st.gen.J_th)), label))
+        pairs.append((f"{base}/oracle", f"{base}/relay",
+                      f"regret {rank + 1}: {row.family} #{row.trajectory}, feasible (J* = {row.J_star:.3f}), relay not clean"))
+    return trajs, pairs
 
 
 def drive_limits(st) -> dict:
@@ -83,9 +118,8 @@ def record(out: FsPath, sweep: Sweep, runs: pd.DataFrame, summary: pd.DataFrame,
         trajs.append(dict(prefix="seed/relay", run=rr_, traj=traj, arm=arm, J_th=J_th, method="relay",
                           label="seed's scenario, relay generator (fig. 8)", limits=drive_limits(relay)))
         pairs.insert(0, ("seed/fixed", "seed/relay", "seed's scenario: fixed vs relay (figs. 6 and 8)"))
-    return rerun_log.write_recording(out / "recording.rrd", summary=summary, runs=runs, trajectories=trajs,
-                                     findings_md=findings_md, pairs=pairs,
-                                     recording_name=f"jaxik sweep {sweep.name}")
+    return write_recording(out / "recording.rrd", summary=summary, runs=runs, trajectories=trajs,
+                           findings_md=findings_md, pairs=pairs, recording_name=f"jaxik sweep {sweep.name}")
 
 
 def recording_replays(sweep: Sweep, runs: pd.DataFrame, summary: pd.DataFrame) -> tuple[list, list]:
@@ -122,8 +156,7 @@ def recording_replays(sweep: Sweep, runs: pd.DataFrame, summary: pd.DataFrame) -
                                     speed=float(np.asarray(st.tool_speed)), dtype=sweep.dtype)[0]
                 return traj, simulate(traj, st)
 
-        extra, extra_pairs = rerun_log.regret_entries(rerun_log.regret_rows(runs, relay_i, sweep.worst), relay,
-                                                      oracles[0], replay)
+        extra, extra_pairs = regret_entries(regret_rows(runs, relay_i, sweep.worst), relay, oracles[0], replay)
         trajs += extra
         pairs += extra_pairs
     return trajs, pairs
