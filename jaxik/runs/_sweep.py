@@ -295,14 +295,16 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None,
     if n_settings > MAX_SETTINGS:
         raise SweepError(f"{file}: the grid and random axes expand to {n_settings:,} settings; at most {MAX_SETTINGS:,}")
     run = {}
-    for where, k, v in [(k, k, doc[k]) for k in RUN_SPECS if k in doc] + [
-            (f"{override_prefix}{k}", k, v) for k, v in (overrides or {}).items() if v is not None]:
+    # An override's error names the override (a flag of run_sweep.py), not the file.
+    given = [(f"{file}: ", k, k, doc[k]) for k in RUN_SPECS if k in doc] + [
+        ("", f"{override_prefix}{k}", k, v) for k, v in (overrides or {}).items() if v is not None]
+    for at, where, k, v in given:
         if k not in RUN_SPECS:
-            _unknown(file if not where.startswith(override_prefix) else "overrides", override_prefix, k, RUN_SPECS)
+            _unknown("overrides", override_prefix, k, RUN_SPECS)
         try:
             run[k] = check_value(where, RUN_SPECS[k], v)
         except ValueError as e:
-            raise SweepError(f"{file}: {e}") from None
+            raise SweepError(f"{at}{e}") from None
     if "steps" in run and "duration" in run:
         raise SweepError(f"{file}: give either steps or duration, not both")
     value = lambda k: run.get(k, RUN_SPECS[k].default)  # noqa: E731
