@@ -86,7 +86,7 @@ def _patch_exact_math():
 
 
 def _pair_metrics_batch_minor(paths, settings, steps, dt, unroll):
-    """Prototype of ``jaxik.engine._kernel._pair_metrics`` with the batch axis *last* in the
+    """Prototype of ``jaxik.engine._kernel._pair_run`` with the batch axis *last* in the
     carry and the settings (``vmap(..., in_axes=-1, out_axes=-1)``): a per-joint leaf is
     ``(6, B)``, not ``(B, 6)``, so no array of the loop has a size-6/7 minor axis. The
     per-sample code is unchanged."""

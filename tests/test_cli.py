@@ -102,7 +102,7 @@ def test_meta_records_how_the_run_ran(finished):
     assert meta["started_at"] <= meta["completed_at"]
     assert meta["command"][1:3] == [str(out.parent / "tiny.toml"), "--out"]
     assert meta["git_dirty"] in (True, False, None)
-    # A small float32 sweep: the CLI chose XLA CPU's legacy fusion (jaxik.runs._orchestrate.LEGACY_FUSION).
+    # A small float32 sweep: the CLI chose XLA CPU's legacy fusion (jaxik.runs._cli.LEGACY_FUSION).
     if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
         assert "--xla_cpu_use_fusion_emitters=false" in meta["xla_flags"].split()
     # compile_s sums the compile time of the threads: the paths' draw program and the two

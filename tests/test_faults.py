@@ -4,7 +4,7 @@ writer, kill -9 during the merge, --force on a foreign folder, hostile names.
 One tiny sweep (4 trajectories × 3 settings, 40 steps, two chunks of 9 and 3 rows) is run once into a
 reference folder; each test works on a copy and compares with it. The CLI is called
 in-process (``run_sweep.main``) where no second process is needed; the two real
-processes are a lock holder that loads only ``jaxik/_folder.py`` and the run killed
+processes are a lock holder that loads only ``jaxik/runs/_folder.py`` and the run killed
 during its merge.
 """
 

@@ -1,6 +1,6 @@
 """Streaming metrics vs histories: every field of jaxik.Metrics (and every per-step flag
 of the Run) recomputed independently in NumPy from the run's histories, following the
-definitions in the docstring of jaxik/_metrics.py. Float64; counts exactly, reals to 1e-9.
+definitions in the docstring of jaxik/engine/_metrics.py. Float64; counts exactly, reals to 1e-9.
 
 The drive model is recomputed from the emitted program (rate limiter) and drawn with a
 NumPy forward kinematics of its own, so contour and orientation errors are checked end

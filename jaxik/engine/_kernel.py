@@ -10,7 +10,7 @@ with the number of steps. Tiles are sharded over the local devices (one CPU devi
 the GPUs) with ``shard_map``: rows never interact.
 
 Per tile and step, the relay's two J± probes run only if some row of the tile needs them
-(``lax.cond``, :class:`jaxik.engine._step.Stages`); a row ends ``hold`` s after its path
+(``lax.cond``, :class:`jaxik.core._registry.Stages`); a row ends ``hold`` s after its path
 (:func:`last_step`), is frozen after that, and the loop stops when every row of the tile
 has ended. None of this changes any row's numbers.
 

@@ -16,7 +16,7 @@ Issue 9, section 2, the textbook local competitor of the seed's relay:
   ("the base moves only while some indicator exceeds J_th"); a sigmoid would creep
   everywhere. ``width = 0`` is the hard switch ``J > J_th``.
 - **Derivative.** ``∂Φ/∂q7`` by ``jax.jvp`` through the closed-form IK and the indicators
-  (:func:`jaxik.methods._relay.probe`, the relay's own), one forward-mode tangent: the
+  (:func:`jaxik.core._program.probe`, the relay's own), one forward-mode tangent: the
   primal of the same call is the emitted program, so a step costs one IK with its tangent.
 - **Stops.** An unreachable pose stops the run ("unreachable") and is not emitted, as for
   the relay; there is no dead end (``stop_reason`` is never "dead end").

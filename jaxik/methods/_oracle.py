@@ -29,7 +29,7 @@ joints, both of size ``cells``: memory is flat in the number of steps. Pruning: 
 alive set lies within ``m`` cells of the current one, so each step evaluates the IK only
 on blocks of ``block`` cells covering the band ``[lo − m, hi + m]`` of the alive cells'
 bounding interval (a ``while`` loop of dynamic trip count); once a path is dead its steps
-cost nothing. The IK and indicators are :func:`jaxik.methods._relay.probe`, the generator's own.
+cost nothing. The IK and indicators are :func:`jaxik.core._program.probe`, the generator's own.
 
 Plan recovery (single paths only, :func:`oracle`): a backward pass over the stored value
 table (``T × cells`` floats: 24 MB at the defaults in float32), which recomputes the

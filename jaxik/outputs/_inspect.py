@@ -10,7 +10,7 @@ same path (the pair view) and, where :func:`jaxik.oracle` exists, the oracle's p
 replayed beside it. It then compares every metric column of the replay with the row in
 ``runs.parquet`` and prints the comparison: the replay equals the row in float64; in
 float32 its integer, boolean and stop columns do and its real ones agree to rounding
-(see jaxik/_replay.py; tests/test_inspect.py).
+(see jaxik/batch/_replay.py; tests/test_inspect.py).
 """
 
 from __future__ import annotations
