@@ -416,14 +416,14 @@ def check_unique_rows(table, families: Iterable[str], n_settings: int, n_traject
 
 
 # ---------------------------------------------------------------- size estimate and limit
-# Measured by benchmarks/bench_scaling.py (README, "Performance"): a run peaks near
+# Measured by benchmarks/bench_scaling.py (docs/performance.md): a run peaks near
 # 370-600 MB while computing chunks of 4096 rows, and loading the table at the end adds
 # ~0.7 KB per row (460 MB at 10^5 rows, 1.1 GB at 10^6). A setting costs a Python dict
 # and ~45 stacked numbers: SETTING_BYTES is measured by tests/test_folder.py.
 BASE_BYTES = 600 * 2**20
 ROW_BYTES = 1024
 SETTING_BYTES = 4096
-# Trajectory-steps per second on the 2-core development CPU (README, "Performance").
+# Trajectory-steps per second on the 2-core development CPU (docs/performance.md).
 STEPS_PER_S = {"float32": 2.66e6, "float64": 0.71e6}
 # Trajectory ids and setting indices enter the kernel as int32.
 MAX_IDS = 2**31 - 1
