@@ -184,7 +184,7 @@ def regret_text(fam: str, c: dict) -> str:
     unsound = [s for s in c["settings"] if s["clean_infeasible"] > 0]
     if unsound:
         text += " Clean but oracle-infeasible: " + ", ".join(f"{s['name']} {s['clean_infeasible']}" for s in unsound) + \
-                " (motions off the oracle's grid, e.g. another q7_dot, are not covered by the theorem)."
+                " (motions off the oracle's grid, e.g. another base speed, are not covered by the theorem)."
     return text
 
 

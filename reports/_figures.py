@@ -11,7 +11,7 @@ import pandas as pd
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from jaxik.stats import wilson
+from jaxik.stats import RELAY_AXES, wilson
 from jaxik.table import column_label
 
 from jaxik.stats import DRIVE_SLACK, derived_columns
@@ -45,7 +45,7 @@ def _slug(s: str) -> str:
     return "".join(ch if ch.isalnum() else "_" for ch in str(s)).strip("_") or "all"
 
 
-# ---------------------------------------------------------------- J_th × q7_dot heatmaps
+# ---------------------------------------------------------------- heatmaps over the relay axes (J_th × base speed)
 def heatmaps(summ: pd.DataFrame, level: str = "clean") -> tuple[list[FigureOut], list[str]]:
     """A level's rate (default: clean completion) over the J_th × q̇7 grid, per family (relay settings)."""
     figs, notes = [], []
@@ -54,14 +54,14 @@ def heatmaps(summ: pd.DataFrame, level: str = "clean") -> tuple[list[FigureOut],
         rows = summ[(summ["family"] == fam) & (summ["method"] == "relay")]
         if len(rows) == 0:
             continue
-        js, vs = np.unique(rows["J_th"].to_numpy(float)), np.unique(rows["q7_dot"].to_numpy(float))
+        js, vs = (np.unique(rows[c].to_numpy(float)) for c in RELAY_AXES)
         if len(js) < 2 or len(vs) < 2:
             if level != "clean":
                 continue
-            notes.append(f"{fam}: no J_th × q7_dot grid in the relay settings ({len(js)} value(s) of J_th, "
-                         f"{len(vs)} of q7_dot), so no heatmap.")
+            notes.append(f"{fam}: no {' × '.join(RELAY_AXES)} grid in the relay settings ({len(js)} value(s) of "
+                         f"{RELAY_AXES[0]}, {len(vs)} of {RELAY_AXES[1]}), so no heatmap.")
             continue
-        others = [c for c in summ.attrs.get("varied", {}).get((fam, "relay"), []) if c not in ("J_th", "q7_dot")]
+        others = [c for c in summ.attrs.get("varied", {}).get((fam, "relay"), []) if c not in RELAY_AXES]
         combos = list(rows.groupby(others, sort=True).groups) if others else [()]
         pooled = len(combos) > MAX_FACETS
         if pooled:
@@ -88,7 +88,7 @@ def heatmaps(summ: pd.DataFrame, level: str = "clean") -> tuple[list[FigureOut],
             text = {}
             for i, j in enumerate(js):
                 for k, v in enumerate(vs):
-                    cell = sub[np.isclose(sub["J_th"].to_numpy(float), j) & np.isclose(sub["q7_dot"].to_numpy(float), v)]
+                    cell = sub[np.isclose(sub[RELAY_AXES[0]].to_numpy(float), j) & np.isclose(sub[RELAY_AXES[1]].to_numpy(float), v)]
                     if len(cell) == 0:
                         continue
                     n = int(cell["n"].sum())
@@ -102,7 +102,7 @@ def heatmaps(summ: pd.DataFrame, level: str = "clean") -> tuple[list[FigureOut],
                         color="white" if grid[i, k] < 0.6 else "black")
             ax.set_xticks(range(len(vs)), [fmt_param(v) for v in vs])
             ax.set_yticks(range(len(js)), [fmt_param(j) for j in js])
-            ax.set_xlabel(column_label("q7_dot"))
+            ax.set_xlabel(column_label(RELAY_AXES[1]))
             ax.set_ylabel(column_label("J_th"))
             ax.set_title(facet, fontsize=9)
         for ax in axes[len(facets):]:
@@ -114,7 +114,7 @@ def heatmaps(summ: pd.DataFrame, level: str = "clean") -> tuple[list[FigureOut],
                               f"Each cell: {title} rate, its 95 % Wilson interval (percent) and its denominator n.",
                               _png(fig)))
     if not figs and not notes and level == "clean":
-        notes.append("The sweep has no relay settings, so no J_th × q7_dot heatmap.")
+        notes.append(f"The sweep has no relay settings, so no {' × '.join(RELAY_AXES)} heatmap.")
     return figs, notes
 
 

@@ -67,7 +67,7 @@ def setting_columns() -> list[str]:
 
 def column_label(column: str) -> str:
     """The label of a setting column in reports and recordings: ``key (unit)`` from its
-    declaration (``q7_dot (m/s)``); other columns are their own label."""
+    declaration (e.g. ``dq7 (m)``); other columns are their own label."""
     found = [s for _, s in _settings_specs()]
     for m in _methods.registered():
         found += specs(m.params) if m.params is not None else []

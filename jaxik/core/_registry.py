@@ -15,7 +15,7 @@ A :class:`Method` is one registry entry. The contract:
     a pure function of one pose and one setting (the batch engine vmaps and scans it;
     ``jaxik.simulate`` scans it). ``state`` is any pytree whose ``q7`` and
     ``stopped`` fields are what the step means by them; e.g. ``gradient``: params
-    ``k``, ``tau``, ``activation``, state ``(q7, q7_dot, stopped)``;
+    ``k``, ``tau``, ``activation``, state ``(q7, stopped, phi, dphi)``;
   - a **whole-path solver**: ``solve(paths: Path, settings: Settings, steps, dt, **static)
     -> (Metrics, extras)`` over a batch of paths (leading axis B) and their settings;
     e.g. ``oracle``: a DP over a q7 grid along each path. ``prepare(table, dt) -> dict``

@@ -26,6 +26,7 @@ from jaxik.batch._table import setting_columns
 from jaxik.engine._metrics import LEVELS
 from jaxik.outputs._rerun_shared import _JOINT_COLORS, SETTING_TIMELINE, _path
 from jaxik.stats._stats import RATES, REALS, wilson
+from jaxik.stats._select import RELAY_AXES
 
 HISTOGRAMS = ("base_travel", "contour_max", "jumps")
 HIST_BINS = 30
@@ -56,13 +57,13 @@ def _fmt(v) -> str:
 
 
 def setting_labels(summary) -> list[str]:
-    """One line per summary row: ``"setting 3: relay J_th=0.9 q7_dot=0.3 dq7=0.01 family=planar"``.
+    """One line per summary row, e.g. ``"setting 3: relay J_th=0.9 <base speed>=0.3 dq7=0.01 family=planar"``.
 
-    It names the method and family, ``J_th``, ``q7_dot`` and ``dq7``, and every other
+    It names the method and family, the relay's axes (:data:`jaxik.stats.RELAY_AXES`) and ``dq7``, and every other
     setting column that varies across the summary's rows.
     """
     idx = _setting_index(summary)
-    shown = [c for c in ("J_th", "q7_dot", "dq7") if c in summary]
+    shown = [c for c in (*RELAY_AXES, "dq7") if c in summary]
     shown += [c for c in setting_columns() if c in summary and c not in shown and c != "method"
               and summary[c].nunique(dropna=False) > 1]
     names = summary["setting"].astype(str).tolist() if "setting" in summary else [str(k) for k in idx]

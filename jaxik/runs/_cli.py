@@ -17,6 +17,7 @@ from jaxik.engine._metrics import LEVELS
 from jaxik.runs._folder import PARTS, FolderError  # noqa: F401  (run_sweep.py catches it)
 from jaxik.runs._distributed import check_process_args
 from jaxik.runs._orchestrate import PartWarning, RunError, SweepResult, default_out, folder_sweep, preflight  # noqa: F401
+from jaxik.stats._select import RELAY_AXES
 from jaxik.runs._sweep import OVERRIDE_KEYS, RUN_SPECS, Sweep, load_sweep
 
 
@@ -162,14 +163,14 @@ def summary_text(result: SweepResult) -> str:
     """The terminal tables of a finished run (the success levels, strictest first, with
     their 95 % Wilson intervals over n; then joint reversals, peak joint speed against
     its limit and base switches) and the list of files and folders written. The fixed
-    base reads no generator parameter: its J_th and q7_dot print as "-"."""
+    base reads no generator parameter: its relay axes (J_th, the base speed) print as "-"."""
     sweep, summary, stats = result.sweep, result.summary, result.stats
     lv = [k for k in reversed(LEVELS) if f"{k}_rate" in summary]
     rows1, rows2 = [], []
     for r in summary.itertuples():
         fixed = r.method == "fixed"
         ident = (r.family, str(r.setting), str(getattr(r, "label", "")), r.method,
-                 "-" if fixed else f"{r.J_th:g}", "-" if fixed else f"{r.q7_dot:g}", str(r.n))
+                 *("-" if fixed else f"{getattr(r, c):g}" for c in RELAY_AXES), str(r.n))
         rows1.append((*ident, *(_ci(r, k) for k in lv), f"{r.jump_rate:6.1%}", f"{r.violation_rate:6.1%}"))
         g = lambda c, f="{:.3g}": f.format(getattr(r, c)) if hasattr(r, c) else "-"  # noqa: E731
         rows2.append((r.family, str(r.setting), str(getattr(r, "label", "")),
@@ -177,7 +178,7 @@ def summary_text(result: SweepResult) -> str:
                       f"{g('speed_ratio_p95')} / {g('speed_ratio_max')}",
                       "-" if fixed else f"{g('base_switch_rate_mean')} / {g('base_switch_rate_max')}",
                       "-" if fixed else f"{r.base_travel_median:.2f}"))
-    head1 = ("family", "set", "label", "method", "J_th", "q7_dot", "n", *(f"{k} [95% CI]" for k in lv), "jump",
+    head1 = ("family", "set", "label", "method", *RELAY_AXES, "n", *(f"{k} [95% CI]" for k in lv), "jump",
              "violation")
     head2 = ("family", "set", "label", "worst joint reversals/s mean / p95 / max", "peak speed/limit p95 / max",
              "base switches/s mean / max", "base travel (m, median)")

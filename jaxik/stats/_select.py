@@ -21,6 +21,11 @@ from jaxik.batch._table import settings_columns
 from jaxik.batch._table import setting_columns
 
 
+# The seed's two tuning parameters of the relay (its fig. 7), declared in
+# jaxik.core._params.GeneratorParams: the axes of the heatmaps, the columns of the CLI table.
+RELAY_AXES = ("J_th", "q7_dot")
+
+
 def generator_columns() -> tuple[str, ...]:
     """Setting columns only a q7 resolver reads (the fixed base ignores them): the
     generator's and every method's own parameters."""
