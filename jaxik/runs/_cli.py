@@ -1,0 +1,196 @@
+"""What ``run_sweep.py`` needs besides argparse: option checks, the progress bar, XLA flags,
+the compile cache and the terminal tables of a finished run."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import warnings
+from pathlib import Path as FsPath
+
+import jax
+from jax._src import xla_bridge
+from tqdm import tqdm
+
+from jaxik.engine._metrics import LEVELS
+from jaxik.runs._folder import PARTS, FolderError  # noqa: F401  (run_sweep.py catches it)
+from jaxik.runs._orchestrate import PartWarning, RunError, SweepResult, default_out, preflight  # noqa: F401
+from jaxik.runs._sweep import Sweep
+
+
+def parser(default_sweep: str) -> argparse.ArgumentParser:
+    """The options of ``run_sweep.py``."""
+    p = argparse.ArgumentParser(prog="run_sweep.py", description="Run a parameter sweep of the seed's q7 generator "
+                                "over randomized trajectories and write runs.parquet, summary.csv/.parquet, "
+                                "recording.rrd, report.html/.md and meta.json.")
+    a = p.add_argument
+    a("sweep", nargs="?", default=default_sweep, help="sweep file (TOML); default: sweeps/default.toml")
+    a("--out", metavar="DIR", help="output folder (default: runs/<sweep-name>-<timestamp>/)")
+    a("--trajectories", type=int, metavar="N", help="trajectories per setting and family (overrides the file)")
+    a("--seed", type=int, metavar="S", help="PRNG seed of the path families and random axes (overrides the file)")
+    a("--dtype", choices=("float32", "float64"), help="floating-point precision (overrides the file)")
+    a("--force", action="store_true", help="replace an existing output folder (only one written by jaxik: "
+      "a folder without jaxik's .jaxik-run marker is refused)")
+    a("--resume", metavar="DIR", help="complete an interrupted run in DIR (same sweep and options)")
+    a("--max-rows", type=int, metavar="N", help="refuse a sweep of more than N (family, setting, trajectory) rows "
+      "(default: the limit follows from the machine's available memory)")
+    a("--no-recording", action="store_true", help="skip recording.rrd")
+    a("--no-report", action="store_true", help="skip report.html/report.md")
+    a("--quiet", action="store_true", help="no progress bar")
+    g = p.add_argument_group("devices and processes").add_argument
+    g("--device", choices=("cpu", "gpu"), help="JAX platform (default: JAX's choice; GPU if one is installed)")
+    g("--coordinator", metavar="HOST:PORT", help="jax.distributed coordinator address (process 0 listens there)")
+    g("--num-processes", type=int, metavar="N", help="number of processes in a multi-process run")
+    g("--process-id", type=int, metavar="I", help="this process's id in [0, N)")
+    g("--distributed", choices=("auto",), help="'auto': let jax.distributed.initialize() detect the cluster (e.g. SLURM)")
+    g("--connect-timeout", type=int, default=60, metavar="S",
+      help="seconds to wait for the coordinator and the other processes, in (0, 86400] (default 60)")
+    return p
+
+
+def show_warning(message, category, filename, lineno, file=None, line=None, _default=warnings.showwarning):
+    """jaxik's own warnings (a part recomputed on resume) as one line; others as Python shows them."""
+    if issubclass(category, PartWarning):
+        print(f"run_sweep.py: warning: {message}", file=sys.stderr, flush=True)
+    else:
+        _default(message, category, filename, lineno, file, line)
+
+
+def check_process_args(coordinator, num_processes, process_id, distributed, out) -> None:
+    """The multi-process options, checked before JAX starts (``RunError``)."""
+    multi = any(v is not None for v in (coordinator, num_processes, process_id))
+    if multi:
+        if coordinator is None or num_processes is None or process_id is None:
+            raise RunError("a multi-process run needs --coordinator, --num-processes and --process-id together")
+        if num_processes < 1:
+            raise RunError(f"--num-processes {num_processes}: must be >= 1")
+        if not 0 <= process_id < num_processes:
+            raise RunError(f"--process-id {process_id}: must lie in [0, {num_processes})")
+        if ":" not in coordinator:
+            raise RunError(f"--coordinator {coordinator!r}: must be HOST:PORT")
+    if (multi or distributed) and out is None:
+        raise RunError("a multi-process run needs --out DIR (or --resume DIR): the same folder, on a file system "
+                       "shared by every process")
+
+
+# A day: longer than any cluster's start-up, and far inside the runtime's 32-bit
+# millisecond timeouts (jaxik.runs._distributed.FOREVER_S).
+MAX_CONNECT_TIMEOUT_S = 86400
+
+
+def check_cli_args(args) -> None:
+    """The options of ``run_sweep.py`` that need no sweep (``RunError``)."""
+    if args.force and args.resume:
+        raise RunError("--force and --resume exclude each other")
+    if args.trajectories is not None and args.trajectories < 1:
+        raise RunError(f"--trajectories {args.trajectories}: must be >= 1")
+    if args.seed is not None and not 0 <= args.seed < 2**32:
+        raise RunError(f"--seed {args.seed}: must lie in [0, 2**32)")
+    if getattr(args, "max_rows", None) is not None and args.max_rows < 1:
+        raise RunError(f"--max-rows {args.max_rows}: must be >= 1")
+    if not 0 < args.connect_timeout <= MAX_CONNECT_TIMEOUT_S:
+        raise RunError(f"--connect-timeout {args.connect_timeout}: must lie in (0, {MAX_CONNECT_TIMEOUT_S}] seconds")
+    check_process_args(args.coordinator, args.num_processes, args.process_id, args.distributed,
+                       args.resume or args.out)
+
+
+class _Bar:
+    """A tqdm bar as a ``progress(done, total)`` callable."""
+
+    def __init__(self, desc: str):
+        self.bar = tqdm(unit="step", unit_scale=True, dynamic_ncols=True, desc=desc)
+
+    def __call__(self, done: int, total: int) -> None:
+        self.bar.total = total
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def progress_bar(sweep: Sweep, group) -> _Bar:
+    tag = f" [process {group.process_id}/{group.num_processes}]" if group.num_processes > 1 else ""
+    return _Bar(sweep.name + tag)
+
+
+# XLA CPU's older fusion pipeline, for float32 sweeps. Measured on the 2-core CPU
+# (2026-12-16, relay f32 run_batch 4096 x 3000, 2 host devices, four runs each): first
+# call 5.2-6.2 against 6.6-7.1 s, peak memory 390-395 against 609-618 MB, warm 6.9-7.8
+# against 7.0-7.5 M trajectory-steps/s, the same rows (the default sweep's 6000 x 122
+# columns bit-identical; the suite passes under it). Never for float64: there it computes
+# a wrong forward-mode tangent (the gradient resolver's slope, tests/test_gradient.py).
+LEGACY_FUSION = "--xla_cpu_use_fusion_emitters=false"
+
+
+def fast_compile_flags(sweep: Sweep, flags: str) -> str:
+    """``XLA_FLAGS`` for ``sweep``: ``flags`` plus XLA CPU's legacy fusion for a float32
+    sweep, unless ``flags`` already names ``xla_cpu_use_fusion_emitters`` (the user's
+    choice wins)."""
+    if "xla_cpu_use_fusion_emitters" in flags or sweep.dtype != "float32":
+        return flags
+    return f"{flags} {LEGACY_FUSION}".strip()
+
+
+def use_fast_compile(sweep: Sweep) -> bool:
+    """Set :func:`fast_compile_flags` in ``XLA_FLAGS`` before JAX starts its backends (the
+    CLI's choice; meta.json records the flags). Returns whether it changed them."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    new = fast_compile_flags(sweep, flags)
+    if new == flags or xla_bridge.backends_are_initialized():
+        return False
+    os.environ["XLA_FLAGS"] = new
+    return True
+
+
+def use_compile_cache(cache: str | None) -> None:
+    """JAX's persistent compile cache in ``cache`` (default ``~/.cache/jaxik/xla``; ``"off"``: none)."""
+    cache = cache or str(FsPath.home() / ".cache" / "jaxik" / "xla")
+    if cache != "off":
+        jax.config.update("jax_compilation_cache_dir", cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def _ci(r, name: str) -> str:
+    """``52.2% [49.1, 55.3]`` from a summary row; the upper bound at k = 0 keeps its decimal."""
+    return f"{getattr(r, name + '_rate'):6.1%} [{getattr(r, name + '_lo'):.1%}, {getattr(r, name + '_hi'):.1%}]"
+
+
+def _table(head, cols) -> list[str]:
+    widths = [max(len(h), *(len(c[i]) for c in cols)) for i, h in enumerate(head)]
+    line = lambda row: "  ".join(v.ljust(w) for v, w in zip(row, widths)).rstrip()  # noqa: E731
+    return [line(head), "  ".join("-" * w for w in widths), *map(line, cols)]
+
+
+def summary_text(result: SweepResult) -> str:
+    """The terminal tables of a finished run (the success levels, strictest first, with
+    their 95 % Wilson intervals over n; then joint reversals, peak joint speed against
+    its limit and base switches) and the list of files and folders written. The fixed
+    base reads no generator parameter: its J_th and q7_dot print as "-"."""
+    sweep, summary, stats = result.sweep, result.summary, result.stats
+    lv = [k for k in reversed(LEVELS) if f"{k}_rate" in summary]
+    rows1, rows2 = [], []
+    for r in summary.itertuples():
+        fixed = r.method == "fixed"
+        ident = (r.family, str(r.setting), str(getattr(r, "label", "")), r.method,
+                 "-" if fixed else f"{r.J_th:g}", "-" if fixed else f"{r.q7_dot:g}", str(r.n))
+        rows1.append((*ident, *(_ci(r, k) for k in lv), f"{r.jump_rate:6.1%}", f"{r.violation_rate:6.1%}"))
+        g = lambda c, f="{:.3g}": f.format(getattr(r, c)) if hasattr(r, c) else "-"  # noqa: E731
+        rows2.append((r.family, str(r.setting), str(getattr(r, "label", "")),
+                      f"{g('reversal_rate_max_mean')} / {g('reversal_rate_max_p95')} / {g('reversal_rate_max_max')}",
+                      f"{g('speed_ratio_p95')} / {g('speed_ratio_max')}",
+                      "-" if fixed else f"{g('base_switch_rate_mean')} / {g('base_switch_rate_max')}",
+                      "-" if fixed else f"{r.base_travel_median:.2f}"))
+    head1 = ("family", "set", "label", "method", "J_th", "q7_dot", "n", *(f"{k} [95% CI]" for k in lv), "jump",
+             "violation")
+    head2 = ("family", "set", "label", "worst joint reversals/s mean / p95 / max", "peak speed/limit p95 / max",
+             "base switches/s mean / max", "base travel (m, median)")
+    lines = ["", *_table(head1, rows1), "", *_table(head2, rows2)]
+    nf = len(sweep.families)
+    rate = f"; {stats['steps_per_s'] / 1e6:.2f} M trajectory-steps/s" if stats.get("steps_per_s") else ""
+    folders = [result.out / d for d in ("figures", PARTS) if (result.out / d).is_dir()]
+    lines += ["", f"{len(result.runs)} rows ({sweep.trajectories} trajectories x {len(sweep.settings)} settings x "
+              f"{nf} famil{'y' if nf == 1 else 'ies'}), {sweep.steps} steps each, in {result.wall_s:.1f} s{rate}",
+              f"written to {result.out}/:", *(f"  {p}" for p in result.files),
+              *(f"  {p}/ ({sum(1 for _ in p.iterdir())} files)" for p in folders)]
+    return "\n".join(lines)
