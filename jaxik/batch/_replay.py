@@ -27,7 +27,7 @@ from jaxik.core._params import Settings
 from jaxik.core._trajectory import Trajectory
 from jaxik.core._validate import resolve_dtype
 from jaxik.engine._simulate import Run, simulate
-from jaxik.methods._oracle import plan_init
+from jaxik.methods._plan import plan_init
 from jaxik.paths._draw import row_steps, sample_paths
 from jaxik.paths._families import resolve_family
 
@@ -81,7 +81,7 @@ def replay_rows(family, seed: int, ids: Sequence[int], settings: Sequence[Settin
 
 def plan_run(traj: Trajectory, settings: Settings, plan) -> Run:
     """A q7 plan (e.g. :attr:`jaxik.oracle`'s ``q7``) followed along ``traj`` with full
-    histories: the oracle's plan follower (:func:`jaxik.methods._oracle.plan_update`) through
+    histories: the oracle's plan follower (:func:`jaxik.methods._plan.plan_update`) through
     :func:`jaxik.simulate`, i.e. the shared step and metrics every method is scored by."""
     dtype = np.asarray(traj.r).dtype
     st = dataclasses.replace(settings, method="oracle", params=None)

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
@@ -297,3 +298,15 @@ def finalize(
         path_time=state.path_time, reversal_rate=reversal_rate, max_q7dot=state.max_q7dot,
         base_switches=state.base_switches, base_switch_rate=state.base_switches.astype(dtype) / rate_time,
     )
+
+
+def layout(dtype=jnp.float32) -> Metrics:
+    """The shape and dtype of each field of one run's :class:`Metrics` (``jax.ShapeDtypeStruct``).
+
+    Read off :func:`finalize` on :func:`init` (``jax.eval_shape``: nothing is computed), so
+    code that builds a ``Metrics`` by other means (a whole-path solver's rows) needs no
+    table of its own to keep in step with this one. Not cached: the answer depends on the
+    x64 mode as well as on ``dtype`` (without x64 a float64 request traces in float32)."""
+    dtype = jnp.dtype(dtype)
+    zero = jnp.zeros((), dtype)
+    return jax.eval_shape(lambda: finalize(init(dtype), zero, zero, 1.0, DriveParams(), MetricParams()))

@@ -137,7 +137,7 @@ def simulate(
         gen, drive, metric: the older spelling's parameters (seed defaults when omitted).
         q7_0: the vehicle's start position.
         state0: the method step's initial state instead of ``init(dtype, q7_0)`` (e.g. the
-            oracle's plan follower, :func:`jaxik.methods._oracle.plan_init`). For a whole-path
+            oracle's plan follower, :func:`jaxik.methods._plan.plan_init`). For a whole-path
             solver with a replay step (``oracle``) it defaults to solving ``traj`` first
             (``replay_init``, :func:`jaxik.oracle`), so ``simulate`` replays the recovered plan.
         steps: run only the first ``steps`` steps of ``traj`` (a batch row's own length,

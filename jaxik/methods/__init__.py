@@ -2,7 +2,8 @@
 
 The contract is :mod:`jaxik.core._registry`'s (which knows no method): ``fixed``
 (:mod:`._fixed`), the seed's ``relay`` (:mod:`._relay`), the ``gradient`` resolver
-(:mod:`._gradient`) and the feasibility ``oracle`` (:mod:`._oracle`).
+(:mod:`._gradient`) and the feasibility ``oracle`` (:mod:`._oracle`; its DP is
+:mod:`._oracle_dp`, and the plan follower that replays its plans :mod:`._plan`).
 """
 
 from jaxik.core._registry import Method, Stages, get, names, register, registered, unregister

@@ -1,69 +1,36 @@
-"""The feasibility oracle: can ANY base motion follow a path cleanly, and at what best peak J?
+"""The feasibility oracle as a method: its parameters, the :func:`oracle` API and the registry entry.
 
-Definition (issue 9, section 1), followed exactly for the defaults:
-
-- **Grid and moves.** ``q7 = j·h`` with ``h = q̇7*·dt / m`` (``m = refine``, default 1),
-  ``|q7| < q7_max``, starting at ``q7(0) = 0`` like the relay; each step the base moves by
-  up to ``m`` cells (−1, 0, +1 for ``m = 1``). Every motion of the relay is on this grid,
-  so *relay clean ⇒ oracle feasible* (up to the rounding of the relay's summed ``q7``).
-- **Clean step** at cell j: reachable, ``|q_i| < q_i,max`` (i = 1..6) and ``|q7| < q7_max``,
-  written as :mod:`jaxik.engine._metrics` writes them (a violation is ``|q|/q_max >= 1``).
-- **Clean transition** j → j': no jump, i.e. not ``|Δq_i|/dt > jump_speed`` (the metrics'
-  jump) for any of q1..q6.
-- ``feasible``: some move sequence is clean at every step of the run;
-  ``progress``: the fraction of the path (arc length, as the metrics' ``progress``) up to
-  the last step that some clean sequence reaches; ``J_star``: the min over clean
-  sequences of the peak over the run of ``J`` (the enabled indicators' max, the
-  generator's ``J_total``), by a min-max dynamic programme, ``+inf`` if infeasible.
-- ``blocking`` (where infeasible): at the first step where no clean sequence survives,
-  the constraint that stopped the candidate that got furthest. Candidates are the cells
-  within ``m`` of a cell alive at the step before; each is checked in the order
-  reach → joint limits → jump → q7 limit, and the candidate that passed the most checks
-  names the blocking constraint (for joint limits: the joint of the candidate nearest to
-  its limits). To tell "q7 limit" from the others the grid carries ``m`` guard cells
-  beyond ``±q7_max`` on each side, which are never clean.
-
-The kernel (per path): ``lax.scan`` over time with the value table ``V`` (the best peak
-J of a clean sequence ending in each cell, ``+inf`` where none) and the previous step's
-joints, both of size ``cells``: memory is flat in the number of steps. Pruning: the next
-alive set lies within ``m`` cells of the current one, so each step evaluates the IK only
-on blocks of ``block`` cells covering the band ``[lo − m, hi + m]`` of the alive cells'
-bounding interval (a ``while`` loop of dynamic trip count); once a path is dead its steps
-cost nothing. The IK and indicators are :func:`jaxik.methods._relay.probe`, the generator's own.
-
-Plan recovery (single paths only, :func:`oracle`): a backward pass over the stored value
-table (``T × cells`` floats: 24 MB at the defaults in float32), which recomputes the
-IK at the ``2m + 1`` candidate predecessors of each step. Chosen over recomputation
-from checkpoints because it is one forward and one cheap backward scan; batches never
-store the table (:func:`oracle_batch`).
+Can ANY base motion follow a path cleanly, and at what best peak J? The definition and
+the kernel (grid, forward DP, plan recovery, batches) are :mod:`jaxik.methods._oracle_dp`'s;
+a recovered plan is replayed through the plan follower (:mod:`jaxik.methods._plan`). Here:
+:class:`OracleParams` (the sweep key ``oracle_refine``), :func:`oracle` on one trajectory
+(:class:`OracleResult`: the summary and a plan achieving ``J_star``), and :data:`ORACLE`,
+whose rows in the batch engine are :func:`_solve_rows` (the common metric columns follow
+from the grid's theorem, the oracle's own columns are :data:`ORACLE_COLUMNS`).
 """
 
 from __future__ import annotations
 
-import functools
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int
 
-from jaxik.core._params import Settings, cast_floats
-from jaxik.core._program import STOP_DEAD_END, STOP_NONE, STOP_UNREACHABLE, GeneratorOutput, Pose, probe
+from jaxik.core._params import Settings
+from jaxik.core._program import STOP_DEAD_END, STOP_NONE, STOP_UNREACHABLE, Pose
 from jaxik.core._registry import Method
 from jaxik.core._schema import closed, param
 from jaxik.core._trajectory import Trajectory
 from jaxik.engine import _metrics as metrics
 from jaxik.engine._simulate import check_one_setting, check_type
-from jaxik.paths._geometry import Path, arc_length_at, evaluate
+from jaxik.methods._oracle_dp import (BLOCK_REACH, BLOCKING, DEFAULT_BLOCK, half_width, oracle_batch,
+                                      oracle_trajectory)
+from jaxik.methods._plan import PlanState, plan_init, plan_update
+from jaxik.paths._geometry import Path
 
-# Blocking codes: 0 none (feasible), 1 reach, 2..7 the limit of q1..q6, 8 jump, 9 q7 limit.
-BLOCK_NONE, BLOCK_REACH, BLOCK_JUMP, BLOCK_Q7_LIMIT = 0, 1, 8, 9
-BLOCKING = ("none", "reach", "q1 limit", "q2 limit", "q3 limit", "q4 limit", "q5 limit",
-            "q6 limit", "jump", "q7 limit")
-DEFAULT_BLOCK = 128
+__all__ = ["BLOCKING", "DEFAULT_BLOCK", "ORACLE", "ORACLE_COLUMNS", "OracleParams", "OracleResult", "oracle"]
 
 
 @jax.tree_util.register_dataclass
@@ -86,18 +53,6 @@ class OracleParams:
         return int(self.oracle_refine)
 
 
-class OracleSummary(NamedTuple):
-    """Per-path results of the oracle (batched: leading axis = path)."""
-
-    feasible: Bool[Array, "*b"]
-    progress: Float[Array, "*b"]
-    J_star: Float[Array, "*b"]  # +inf if infeasible
-    blocking: Int[Array, "*b"]  # BLOCKING code, 0 where feasible
-    blocking_step: Int[Array, "*b"]  # first step with no clean sequence, -1 where feasible
-    last_step: Int[Array, "*b"]  # last step some clean sequence reaches, -1 if none
-    cells_evaluated: Int[Array, "*b"]  # IK solutions computed (work done after pruning)
-
-
 class OracleResult(NamedTuple):
     """:func:`oracle` on one trajectory: the summary and a plan achieving ``J_star``."""
 
@@ -108,202 +63,6 @@ class OracleResult(NamedTuple):
     blocking: str  # BLOCKING name ("none" where feasible)
     blocking_step: int
     cells_evaluated: int
-
-
-# ---------------------------------------------------------------- grid
-def half_width(q7_dot, q7_max, dt, refine: int) -> int:
-    """Static number of cells each side of q7 = 0 for the largest grid of a (batch of)
-    setting(s): ``max(N) + m + 1`` with ``N = ceil(q7_max / h) − 1`` (the ``m`` guard cells,
-    and one spare in case the kernel's float32 ``N`` rounds one higher than this float64 one)."""
-    q7_dot, q7_max = np.asarray(q7_dot, np.float64), np.asarray(q7_max, np.float64)
-    h = q7_dot * float(dt) / refine
-    n = np.where(h > 0, np.ceil(q7_max / np.where(h > 0, h, 1)) - 1, 0)
-    return int(np.max(n)) + int(refine) + 1
-
-
-def _row_grid(settings: Settings, dt, refine: int, dtype):
-    h = (settings.gen.q7_dot * dt / refine).astype(dtype)
-    n = jnp.where(h > 0, jnp.ceil(settings.arm.q7_max / jnp.where(h > 0, h, 1)) - 1, 0).astype(jnp.int32)
-    return h, n
-
-
-# ---------------------------------------------------------------- one step over the cells
-class _Carry(NamedTuple):
-    V: Float[Array, "C"]  # padded by m inf cells each side
-    Q: Float[Array, "C 6"]
-    last_step: Int[Array, ""]
-    blocking: Int[Array, ""]
-    blocking_step: Int[Array, ""]
-    work: Int[Array, ""]
-
-
-def _step(carry: _Carry, pose: Pose, k, settings: Settings, h, n, dt, *, half: int, refine: int, block: int):
-    m, B = refine, block
-    cells = carry.V.shape[0] - 2 * m  # padded to a multiple of B
-    c0 = half  # index of q7 = 0
-    dtype = carry.V.dtype
-    V = carry.V
-    inf = jnp.asarray(jnp.inf, dtype)
-    alive = V < inf
-    any_alive = jnp.any(alive)
-    idx = jnp.arange(V.shape[0], dtype=jnp.int32) - m  # cell index of each padded slot
-    lo = jnp.min(jnp.where(alive, idx, cells))
-    hi = jnp.max(jnp.where(alive, idx, -1))
-    cand_lo = jnp.clip(lo - m, 0, cells - 1)
-    cand_hi = jnp.clip(hi + m, 0, cells - 1)
-    nb = jnp.where(any_alive, (cand_hi - cand_lo + B) // B, 0)
-    jump_speed = settings.metric.jump_speed
-    arm, gen = settings.arm, settings.gen
-    iota = jnp.arange(B, dtype=jnp.int32)
-
-    def body(b, acc):
-        V_new, Q_new, tier_best, ratio_best, joint_best = acc
-        s = jnp.minimum(cand_lo + b * B, cells - B).astype(jnp.int32)
-        z = jnp.zeros((), jnp.int32)
-        i = s + iota
-        j = i - c0
-        q7 = j.astype(dtype) * h
-        q, ok, _, Jt = jax.vmap(probe, in_axes=(None, 0, None, None))(pose, q7, arm, gen)
-        exists = (jnp.abs(j) <= n + m) & ((h > 0) | (j == 0))
-        ratio = jnp.abs(q) / arm.q_max
-        limit_ok = jnp.all(ratio < 1, axis=-1)  # NaN (unreachable) is not < 1
-        q7_ok = (jnp.abs(j) <= n) & ~(jnp.abs(q7) / arm.q7_max >= 1)
-        Vw = jax.lax.dynamic_slice(V, (s,), (B + 2 * m,))
-        Qw = jax.lax.dynamic_slice(carry.Q, (s, z), (B + 2 * m, 6))
-        best = jnp.full(B, inf)
-        has_pred = jnp.zeros(B, bool)
-        for d in range(-m, m + 1):  # static: 2m + 1 shifted views
-            Vd, Qd = Vw[m + d:m + d + B], Qw[m + d:m + d + B]
-            live = Vd < inf
-            if d != 0:
-                live = live & (k > 0)  # step 0 starts at q7 = 0 only
-            jump = jnp.any(jnp.abs(q - Qd) / dt > jump_speed, axis=-1)
-            best = jnp.minimum(best, jnp.where(live & ~jump, Vd, inf))
-            has_pred = has_pred | live
-        smooth = best < inf
-        clean = exists & ok & limit_ok & q7_ok & smooth
-        Vb = jnp.where(clean, jnp.maximum(best, Jt), inf)
-        # How far each candidate got: reach → joint limits → jump → q7 limit → clean.
-        tier = jnp.where(~ok, 0, jnp.where(~limit_ok, 1, jnp.where(~smooth, 2, jnp.where(~q7_ok, 3, 4))))
-        tier = tier.astype(jnp.int32)
-        cand = exists & has_pred
-        tier = jnp.where(cand, tier, -1).astype(jnp.int32)
-        worst = jnp.where(cand & (tier == 1), jnp.max(jnp.where(jnp.isnan(ratio), jnp.inf, ratio), -1), jnp.inf)
-        c = jnp.argmin(worst)
-        acc_ratio = jnp.where(worst[c] < ratio_best, worst[c], ratio_best)
-        acc_joint = jnp.where(worst[c] < ratio_best, jnp.argmax(ratio[c]).astype(jnp.int32), joint_best)
-        V_new = jax.lax.dynamic_update_slice(V_new, Vb, (s + m,))
-        Q_new = jax.lax.dynamic_update_slice(Q_new, q, (s + m, z))
-        return V_new, Q_new, jnp.maximum(tier_best, jnp.max(tier)), acc_ratio, acc_joint
-
-    acc0 = (jnp.full_like(V, inf), carry.Q, jnp.asarray(-1, jnp.int32), inf, jnp.asarray(0, jnp.int32))
-    V_new, Q_new, tier, _, joint = jax.lax.fori_loop(0, nb, body, acc0)
-    alive_now = jnp.any(V_new < inf)
-    died = any_alive & ~alive_now & (carry.blocking == BLOCK_NONE)
-    code = jnp.select([tier <= 0, tier == 1, tier == 2], [BLOCK_REACH, 2 + joint, BLOCK_JUMP], BLOCK_Q7_LIMIT)
-    return _Carry(
-        V=V_new, Q=Q_new,
-        last_step=jnp.where(alive_now, k, carry.last_step).astype(jnp.int32),
-        blocking=jnp.where(died, code, carry.blocking).astype(jnp.int32),
-        blocking_step=jnp.where(died, k, carry.blocking_step).astype(jnp.int32),
-        work=(carry.work + nb * B).astype(jnp.int32),
-    )
-
-
-def _init(dtype, half: int, refine: int, block: int) -> _Carry:
-    cells = math.ceil((2 * half + 1) / block) * block
-    V = jnp.full(cells + 2 * refine, jnp.inf, dtype).at[half + refine].set(-jnp.inf)
-    Q = jnp.full((cells + 2 * refine, 6), jnp.nan, dtype)
-    m1 = jnp.asarray(-1, jnp.int32)
-    return _Carry(V=V, Q=Q, last_step=m1, blocking=jnp.asarray(BLOCK_NONE, jnp.int32),
-                  blocking_step=m1, work=jnp.asarray(0, jnp.int32))
-
-
-def _solve(pose_at, steps: int, settings: Settings, dt, dtype, *, half, refine, block, keep=False):
-    """Forward DP for one path; ``pose_at(k) -> (Pose, s)``. Returns (summary, V history or None)."""
-    settings = cast_floats(settings, dtype)
-    dt = jnp.asarray(dt, dtype)
-    h, n = _row_grid(settings, dt, refine, dtype)
-    kw = dict(half=half, refine=refine, block=block)
-
-    def body(carry, k):
-        pose, _ = pose_at(k)
-        carry = _step(carry, pose, k, settings, h, n, dt, **kw)
-        return carry, (carry.V if keep else None)
-
-    carry, hist = jax.lax.scan(body, _init(dtype, half, refine, block), jnp.arange(steps, dtype=jnp.int32))
-    J_star = jnp.min(carry.V)
-    feasible = carry.last_step == steps - 1
-    _, s_end = pose_at(jnp.asarray(steps - 1, jnp.int32))
-    _, s_last = pose_at(jnp.maximum(carry.last_step, 0))
-    # The metrics' progress: s at the last step done over s at the end (1 for a still path).
-    prog = jnp.where(s_end > 0, s_last / jnp.where(s_end > 0, s_end, 1), 1.0)
-    prog = jnp.where(carry.last_step >= 0, jnp.clip(prog, 0, 1), 0.0).astype(dtype)
-    summary = OracleSummary(
-        feasible=feasible, progress=prog, J_star=jnp.where(feasible, J_star, jnp.inf).astype(dtype),
-        blocking=jnp.where(feasible, BLOCK_NONE, carry.blocking),
-        blocking_step=jnp.where(feasible, -1, carry.blocking_step),
-        last_step=carry.last_step, cells_evaluated=carry.work,
-    )
-    return summary, hist
-
-
-# ---------------------------------------------------------------- plan recovery
-def _backward(pose_at, hist, summary: OracleSummary, settings: Settings, dt, dtype, *, half, refine):
-    """A plan (cell per step) achieving the optimum of the stored value table ``hist``."""
-    m = refine
-    settings = cast_floats(settings, dtype)
-    dt = jnp.asarray(dt, dtype)
-    h, _ = _row_grid(settings, dt, refine, dtype)
-    steps = hist.shape[0]
-    inf = jnp.asarray(jnp.inf, dtype)
-    k_end = jnp.maximum(summary.last_step, 0)
-    i_end = jnp.argmin(hist[k_end])  # padded slot
-    offs = jnp.arange(-m, m + 1)
-
-    def q_at(k, slots):
-        pose, _ = pose_at(k)
-        q7 = (slots - m - half).astype(dtype) * h
-        return jax.vmap(probe, in_axes=(None, 0, None, None))(pose, q7, settings.arm, settings.gen)[0]
-
-    def body(i_next, k):
-        # Predecessor at step k of slot i_next at step k + 1.
-        active = k < k_end
-        cand = i_next + offs
-        Vk = hist[k][cand]
-        q_next = q_at(k + 1, i_next[None])[0]
-        qc = q_at(k, cand)
-        smooth = ~jnp.any(jnp.abs(qc - q_next) / dt > settings.metric.jump_speed, axis=-1)
-        ok = (Vk < inf) & (Vk <= hist[k + 1][i_next])
-        # The forward pass's choice: the smooth predecessor of least V within the bound
-        # (rounding aside there always is one; else the least live one, then any).
-        big = jnp.asarray(1e30, dtype)
-        score = jnp.where(ok & smooth, Vk, jnp.where(Vk < inf, big, 2 * big))
-        i_k = cand[jnp.argmin(score)]
-        i_k = jnp.where(active, i_k, i_next)
-        return i_k, i_k
-
-    ks = jnp.arange(steps - 2, -1, -1, dtype=jnp.int32)
-    _, slots = jax.lax.scan(body, i_end, ks)
-    slots = jnp.concatenate([slots[::-1], i_end[None]])
-    q7 = (slots - m - half).astype(dtype) * h
-    return jnp.where(jnp.arange(steps) <= summary.last_step, q7, jnp.nan)
-
-
-def _traj_pose_at(traj: Trajectory):
-    s_all = traj.arc_length.astype(traj.r.dtype)
-    return lambda k: (Pose(traj.r[k], traj.a[k], traj.b[k]), s_all[k])
-
-
-@functools.partial(jax.jit, static_argnames=("half", "refine", "block"))
-def _oracle_traj(traj: Trajectory, settings: Settings, *, half, refine, block):
-    dtype = traj.r.dtype
-    dt = traj.t[1] - traj.t[0]
-    pose_at = _traj_pose_at(traj)
-    steps = traj.t.shape[0]
-    summary, hist = _solve(pose_at, steps, settings, dt, dtype, half=half, refine=refine, block=block, keep=True)
-    plan = _backward(pose_at, hist, summary, settings, dt, dtype, half=half, refine=refine)
-    return summary, plan
 
 
 def oracle(traj: Trajectory, settings: Settings | None = None, *, refine: int | None = None,
@@ -330,86 +89,13 @@ def oracle(traj: Trajectory, settings: Settings | None = None, *, refine: int | 
     t = np.asarray(traj.t)
     half = half_width(settings.gen.q7_dot, settings.arm.q7_max, t[1] - t[0], int(refine))
     block = int(min(block, 2 * half + 1))
-    summary, plan = _oracle_traj(traj, settings, half=half, refine=int(refine), block=block)
+    summary, plan = oracle_trajectory(traj, settings, half=half, refine=int(refine), block=block)
     s = jax.tree.map(np.asarray, summary)
     return OracleResult(
         feasible=bool(s.feasible), progress=float(s.progress), J_star=float(s.J_star),
         q7=np.asarray(plan), blocking=BLOCKING[int(s.blocking)], blocking_step=int(s.blocking_step),
         cells_evaluated=int(s.cells_evaluated),
     )
-
-
-# ---------------------------------------------------------------- batches
-def oracle_batch(paths: Path, settings: Settings, steps: int, dt, *, half: int, refine: int = 1,
-                 block: int = DEFAULT_BLOCK, batch_size: int | None = None) -> OracleSummary:
-    """Oracle summaries of rows i = (path i, setting i), like ``_batch._pair_metrics``.
-
-    ``paths`` and ``settings`` are batched (leading axis B); the pose at step k is
-    ``evaluate(path, min(v·k·dt, L))`` as in the batch engine. ``half`` is static:
-    :func:`half_width` of the whole settings table. Rows run one after another
-    (``lax.map``; ``batch_size`` rows vmapped together), so each row's pruned band sets
-    its own cost; shard rows over devices outside. No value table is stored.
-    """
-    dtype = paths.orientation.a0.dtype
-    dt = jnp.asarray(dt, dtype)
-
-    def one(row):
-        path, st = row
-        st = cast_floats(st, dtype)
-
-        def pose_at(k):
-            t = k.astype(dtype) * dt
-            s = arc_length_at(path, t, st.tool_speed)
-            return evaluate(path, s), s
-
-        return _solve(pose_at, steps, st, dt, dtype, half=half, refine=refine, block=block)[0]
-
-    return jax.lax.map(one, (paths, settings), batch_size=batch_size)
-
-
-# ---------------------------------------------------------------- replay of a plan
-class PlanState(NamedTuple):
-    """The plan follower's state: the index of the next step into ``plan``."""
-
-    k: Int[Array, ""]
-    plan: Float[Array, "T"]
-    stopped: Bool[Array, ""]
-
-
-def plan_init(plan, dtype=jnp.float32) -> PlanState:
-    return PlanState(k=jnp.asarray(0, jnp.int32), plan=jnp.asarray(plan, dtype), stopped=jnp.asarray(False))
-
-
-def plan_update(state: PlanState, pose: Pose, settings: Settings, dt, params=None) -> tuple[PlanState, GeneratorOutput]:
-    """One step of "follow the given q7 plan": the program is ``IK(pose_k, plan[k])``.
-
-    The same contract as the relay (:func:`jaxik.methods._relay.update`) so every metric
-    scores it. A NaN in the plan (no clean continuation exists) stops the run as a dead
-    end at that step, unemitted; an unreachable pose stops it as "unreachable". There
-    are no probes: ``J_plus``/``J_minus`` are NaN.
-    """
-    dtype = state.plan.dtype
-    gen = cast_floats(settings.gen, dtype)
-    T = state.plan.shape[0]
-    k = jnp.minimum(state.k, T - 1)
-    q7 = state.plan[k]
-    has_plan = ~jnp.isnan(q7)
-    q7s = jnp.where(has_plan, q7, 0)
-    q, ok, J, Jt = probe(pose, q7s, settings.arm, gen)
-    nxt = state.plan[jnp.minimum(k + 1, T - 1)]
-    direction = jnp.where((k + 1 < T) & ~jnp.isnan(nxt), jnp.sign(nxt - q7s), 0).astype(jnp.int32)
-    dead = ~state.stopped & ~has_plan
-    unreachable = ~state.stopped & has_plan & ~ok
-    stop_reason = jnp.where(unreachable, STOP_UNREACHABLE, jnp.where(dead, STOP_DEAD_END, STOP_NONE)).astype(jnp.int32)
-    stopped = state.stopped | (stop_reason != STOP_NONE)
-    emitted = ~state.stopped & has_plan & ok
-    nan = jnp.asarray(jnp.nan, dtype)
-    out = GeneratorOutput(
-        q=q, q7=q7s, reachable=ok, J=J, J_total=Jt, J_plus=nan, J_minus=nan,
-        direction=jnp.where(stopped, 0, direction).astype(jnp.int32), emitted=emitted,
-        stop_reason=stop_reason, stopped=stopped,
-    )
-    return PlanState(k=state.k + 1, plan=state.plan, stopped=stopped), out
 
 
 # ---------------------------------------------------------------- the registry entry
@@ -423,6 +109,25 @@ def _prepare(table: Settings, dt: float) -> dict:
     return {"half": half_width(np.asarray(table.gen.q7_dot), np.asarray(table.arm.q7_max), dt, refine)}
 
 
+# What an oracle row holds in a metric it does not know, by the field's dtype kind.
+UNKNOWN = {"f": jnp.nan, "i": -1, "b": False}
+
+
+def _metrics_rows(known: dict, rows: int, dtype) -> metrics.Metrics:
+    """``rows`` rows of :class:`jaxik.engine._metrics.Metrics`: the ``known`` values (per row,
+    or one value for all), :data:`UNKNOWN` in every other field; each field in the engine's
+    own shape and dtype (:func:`jaxik.engine._metrics.layout`), so no list of fields here."""
+    def field(name, spec):
+        v = jnp.asarray(known.get(name, UNKNOWN[spec.dtype.kind]), spec.dtype)
+        return jnp.broadcast_to(v.reshape(v.shape + (1,) * len(spec.shape)), (rows, *spec.shape))
+
+    layout = metrics.layout(dtype)
+    unknown = set(known) - set(layout._fields)
+    if unknown:
+        raise ValueError(f"not fields of Metrics: {sorted(unknown)}")
+    return metrics.Metrics(*(field(n, s) for n, s in zip(layout._fields, layout)))
+
+
 def _solve_rows(paths: Path, settings: Settings, steps: int, dt, *, half: int):
     """The batch engine's oracle rows: :func:`oracle_batch`, then the common metric columns.
 
@@ -434,34 +139,27 @@ def _solve_rows(paths: Path, settings: Settings, steps: int, dt, *, half: int):
     continuation exists) at ``stop_step = blocking_step``; ``progress`` is
     ``oracle_progress``; ``n_emitted`` the clean prefix's steps; no jump and no limit
     violation (``jumps``, ``limit_steps``, ``limit_entries`` 0: the plan has none by
-    construction). Everything that depends on which optimal plan is taken is NaN
-    (float columns: max_J_*, base travel, contour error, ...) or -1 (count columns:
-    reversals, base direction changes and switches); ``smooth`` and ``drivable`` are not
-    assessed and hold False (bool columns have no NaN): read the oracle's rows only
-    through ``feasible``, ``clean`` and ``J_star``, or replay the plan (``jaxik.simulate``).
+    construction). Everything that depends on which optimal plan is taken is
+    :data:`UNKNOWN` by the field's dtype (:func:`_metrics_rows`): NaN (float columns:
+    max_J_*, base travel, contour error, ...) or -1 (count columns: reversals, base
+    direction changes and switches); ``smooth`` and ``drivable`` are not assessed and hold
+    False (bool columns have no NaN): read the oracle's rows only through ``feasible``,
+    ``clean`` and ``J_star``, or replay the plan (``jaxik.simulate``).
     """
     refine = settings.params.refine
     summ = oracle_batch(paths, settings, steps, dt, half=half, refine=refine)
     dtype = paths.orientation.a0.dtype
-    B = summ.feasible.shape[0]
     f = summ.feasible
-    nan = lambda *shape: jnp.full((B, *shape), jnp.nan, dtype)  # noqa: E731
-    neg = lambda *shape: jnp.full((B, *shape), -1, jnp.int32)  # noqa: E731
-    zero = lambda *shape: jnp.zeros((B, *shape), jnp.int32)  # noqa: E731
     dtv = jnp.asarray(dt, dtype)
     stop_reason = jnp.where(f, STOP_NONE, jnp.where(summ.blocking == BLOCK_REACH, STOP_UNREACHABLE, STOP_DEAD_END))
-    stop_step = jnp.where(f, -1, summ.blocking_step).astype(jnp.int32)
-    m = metrics.Metrics(
-        completed=f, clean=f, smooth=jnp.zeros(B, bool), drivable=jnp.zeros(B, bool),
-        stop_reason=stop_reason.astype(jnp.int32), stop_step=stop_step,
-        stop_time=jnp.where(f, (steps - 1) * dtv, summ.blocking_step.astype(dtype) * dtv).astype(dtype),
-        progress=summ.progress.astype(dtype), n_emitted=(summ.last_step + 1).astype(jnp.int32),
-        jumps=zero(6), reversals=neg(6), max_qdot=nan(6), limit_steps=zero(7), limit_entries=zero(7),
-        max_limit_ratio=nan(7), time_above=nan(6), max_J=nan(6), base_travel=nan(), base_moving_fraction=nan(),
-        base_direction_changes=neg(), max_abs_q7=nan(), contour_max=nan(), contour_rms=nan(),
-        orientation_max=nan(), path_time=nan(), reversal_rate=nan(6), max_q7dot=nan(), base_switches=neg(),
-        base_switch_rate=nan(),
-    )
+    known = {
+        "completed": f, "clean": f, "stop_reason": stop_reason,
+        "stop_step": jnp.where(f, -1, summ.blocking_step),
+        "stop_time": jnp.where(f, (steps - 1) * dtv, summ.blocking_step.astype(dtype) * dtv),
+        "progress": summ.progress, "n_emitted": summ.last_step + 1,
+        "jumps": 0, "limit_steps": 0, "limit_entries": 0,
+    }
+    m = _metrics_rows(known, f.shape[0], dtype)
     # In the runs table: feasible 1.0 / 0.0 and blocking_step a float (-1 where feasible),
     # NaN on rows of other methods (jaxik.core._registry: extra columns are floats or text).
     extras = {"feasible": f, "oracle_progress": summ.progress, "J_star": summ.J_star,
