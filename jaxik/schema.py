@@ -9,7 +9,7 @@ import numpy as np
 from jaxik import methods
 from jaxik.core._params import DEFAULT_METHOD, Settings
 from jaxik.paths._families import FAMILIES, Orientation
-from jaxik.runs._sweep import RunKeys
+from jaxik.core._run_keys import RunKeys
 from jaxik.core._schema import (
     INDICATOR_NAMES,
     Range,

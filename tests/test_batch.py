@@ -179,9 +179,13 @@ def test_paths_leave_the_fixed_base_reach():
         (dict(settings=[]), "at least one"),
         (dict(chunk_size=0), "chunk_size"),
         (dict(dtype="float16"), "float32 or float64"),
-        (dict(hold=-1.0), r"hold must be a number of seconds >= 0 .*got -1.0"),
-        (dict(hold=float("nan")), "hold must be .*got nan"),
-        (dict(hold="1"), "hold must be .*got '1'"),
+        (dict(hold=-1.0), r"hold = -1.0: out of range, must lie in \[0.0, inf\]"),
+        (dict(hold=float("nan")), r"hold = nan: out of range"),
+        (dict(hold="1"), "hold = '1': must be a number"),
+        (dict(unroll=0), r"unroll = 0: must be an integer >= 1"),
+        (dict(unroll=-1), r"unroll = -1: must be an integer >= 1"),
+        (dict(dt=True), r"dt = True: must be a number"),
+        (dict(n_paths=True), r"n_paths = True: must be an integer"),
     ],
 )
 def test_bad_input_raises_before_compiling(kwargs, match):

@@ -461,15 +461,15 @@ def test_parameter_classes_keep_numbers_and_rebuild_under_jax_transforms():
 
 
 @pytest.mark.parametrize("call, why", [
-    (lambda: jaxik.run_batch("seed_like", 2, seed=-1, steps=5), "seed must lie in [0, 2**32), got -1"),
-    (lambda: jaxik.run_batch("seed_like", 2, seed=2**32, steps=5), "seed must lie in [0, 2**32), got 4294967296"),
-    (lambda: jaxik.run_batch("seed_like", 2, seed=1.0, steps=5), "seed must be an integer in [0, 2**32), got 1.0"),
-    (lambda: next(jaxik.iter_batch("seed_like", 2, seed=True, steps=5)), "seed must be an integer"),
-    (lambda: jaxik.run_batch("seed_like", 2**31, steps=5), "n_paths must be at most 2**31 - 1"),
+    (lambda: jaxik.run_batch("seed_like", 2, seed=-1, steps=5), "seed = -1: out of range, must lie in [0, 4294967296)"),
+    (lambda: jaxik.run_batch("seed_like", 2, seed=2**32, steps=5), "seed = 4294967296: out of range, must lie in [0, 4294967296)"),
+    (lambda: jaxik.run_batch("seed_like", 2, seed=1.0, steps=5), "seed = 1.0: must be an integer"),
+    (lambda: next(jaxik.iter_batch("seed_like", 2, seed=True, steps=5)), "seed = True: must be an integer"),
+    (lambda: jaxik.run_batch("seed_like", 2**31, steps=5), "n_paths = 2147483648: out of range, must lie in [1, 2147483647]"),
     (lambda: jaxik.sample_paths("seed_like", 0, [1, 2**32 + 1], 5, 0.01), "ids must lie in [0, 2**32), got 4294967297"),
     (lambda: jaxik.sample_paths("seed_like", 0, [-1], 5, 0.01), "ids must lie in [0, 2**32), got -1"),
     (lambda: jaxik.sample_paths("seed_like", 0, [1.5], 5, 0.01), "ids must hold integers in [0, 2**32), got dtype"),
-    (lambda: jaxik.paths.sample_family("seed_like", 2**32, [0]), "seed must lie in [0, 2**32)"),
+    (lambda: jaxik.paths.sample_family("seed_like", 2**32, [0]), "seed = 4294967296: out of range, must lie in [0, 4294967296)"),
 ])
 def test_batch_entry_points_check_seed_and_ids(call, why):
     with pytest.raises(ValueError) as e:

@@ -19,14 +19,15 @@ import pandas as pd
 
 from jaxik.core import _registry
 from jaxik.core._params import Settings
-from jaxik.core._validate import check_uint32, resolve_dtype
+from jaxik.core._run_keys import RUN_SPECS, check_run_value, hold_seconds
+from jaxik.core._validate import resolve_dtype
 from jaxik.batch._table import metrics_columns, settings_columns, settings_frame
 from jaxik.engine._devices import use_host_devices
 from jaxik.engine._kernel import DEFAULT_UNROLL, MethodGroup, pair_metrics, run_chunk
-from jaxik.paths._draw import check_time, hold_seconds
+from jaxik.paths._draw import check_time
 from jaxik.paths._families import resolve_family
 
-DEFAULT_CHUNK = 4096
+DEFAULT_CHUNK = RUN_SPECS["chunk_size"].default
 
 
 def stack_settings(settings: Settings | Sequence[Settings]) -> Settings:
@@ -110,12 +111,14 @@ def make_plan(n_paths: int, n_set: int, chunk_size: int) -> BatchPlan:
     return BatchPlan(n_paths, n_set, max(1, min(chunk_size, n_paths * n_set)))
 
 
-def validate(n_paths, steps, dt, chunk_size):
-    if isinstance(n_paths, bool) or not isinstance(n_paths, (int, np.integer)) or n_paths < 1:
-        raise ValueError(f"n_paths must be a positive integer, got {n_paths!r}")
+def validate(n_paths, steps, dt, chunk_size, unroll=DEFAULT_UNROLL):
+    """The batch engine's run arguments, checked by the run-level keys' declarations
+    (``n_paths`` is ``trajectories``); ``unroll`` an integer >= 1 (``ValueError``)."""
+    check_run_value("n_paths", "trajectories", n_paths)
     check_time(steps, dt)
-    if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
-        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    check_run_value("chunk_size", "chunk_size", chunk_size)
+    if isinstance(unroll, bool) or not isinstance(unroll, (int, np.integer)) or unroll < 1:
+        raise ValueError(f"unroll = {unroll!r}: must be an integer >= 1 (time steps per loop iteration)")
 
 
 def batch_metrics(paths, settings: Settings, steps: int, dt, unroll: int = DEFAULT_UNROLL,
@@ -217,11 +220,9 @@ def iter_batch(
     arguments are those of :func:`run_batch`.
     """
     fam = resolve_family(family)
-    validate(n_paths, steps, dt, chunk_size)
-    # The kernel takes the seed as uint32 and the ids as int32: refuse what would wrap.
-    seed = int(check_uint32("seed", seed))
-    if n_paths > 2**31 - 1:
-        raise ValueError(f"n_paths must be at most 2**31 - 1 (trajectory ids are int32), got {n_paths!r}")
+    # The kernel takes the seed as uint32 and the ids as int32: the declarations' ranges.
+    validate(n_paths, steps, dt, chunk_size, unroll)
+    seed = check_run_value("seed", "seed", seed)
     hold = hold_seconds(hold)
     if devices is None:
         use_host_devices()

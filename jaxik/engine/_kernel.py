@@ -43,7 +43,7 @@ from jaxik.core._params import Settings, cast_floats
 from jaxik.core._registry import Method
 from jaxik.engine import _step
 from jaxik.engine._metrics import Metrics
-from jaxik.paths._draw import _draw, _family_sampler, hold_seconds, last_step
+from jaxik.paths._draw import _draw, _family_sampler, last_step
 from jaxik.paths._geometry import Path, arc_length_at, evaluate
 
 DEFAULT_UNROLL = 1

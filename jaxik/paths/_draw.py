@@ -16,6 +16,7 @@ import numpy as np
 from jaxtyping import Array, Int
 
 from jaxik.core._params import Settings
+from jaxik.core._run_keys import check_run_value, hold_seconds
 from jaxik.core._trajectory import Trajectory
 from jaxik.core._validate import check_uint32, resolve_dtype
 from jaxik.paths._families import resolve_family
@@ -26,22 +27,9 @@ DRAW_TILE = 256
 
 
 def check_time(steps, dt) -> None:
-    """``steps`` (T) an integer >= 2 and ``dt`` a positive finite number (``ValueError``)."""
-    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 2:
-        raise ValueError(f"steps (T) must be an integer >= 2, got {steps!r}")
-    if isinstance(dt, bool) or not (isinstance(dt, (int, float, np.floating)) and np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a positive finite number, got {dt!r}")
-
-
-def hold_seconds(hold) -> float:
-    """``hold`` checked; None becomes inf (every row runs all steps). A traced argument of
-    the kernel: any hold runs on the same compiled code."""
-    if hold is None:
-        return math.inf
-    if isinstance(hold, bool) or not isinstance(hold, (int, float, np.integer, np.floating)) or not hold >= 0:
-        raise ValueError(f"hold must be a number of seconds >= 0 (inf or None: every row runs all steps), "
-                         f"got {hold!r}")
-    return float(hold)
+    """``steps`` (T) and ``dt`` checked by the run-level keys' declarations (``ValueError``)."""
+    check_run_value("steps", "steps", steps)
+    check_run_value("dt", "dt", dt)
 
 
 def last_step(path: Path, speed, steps: int, dt, hold) -> Int[Array, ""]:
@@ -84,7 +72,7 @@ def sample_family(family, seed: int, ids, dtype=None) -> Path:
     # ids and seed enter the PRNG as uint32: a value outside [0, 2**32) would silently
     # wrap into another trajectory's key.
     ids = np.atleast_1d(check_uint32("ids", ids))
-    drawn = _draw(fam, int(check_uint32("seed", seed)), ids, dtype_name)
+    drawn = _draw(fam, check_run_value("seed", "seed", seed), ids, dtype_name)
     with jax.enable_x64(dtype_name == "float64"):
         return jax.tree.map(jax.device_put, drawn)
 

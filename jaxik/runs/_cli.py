@@ -18,7 +18,8 @@ from jaxik.runs._folder import PARTS, FolderError  # noqa: F401  (run_sweep.py c
 from jaxik.runs._distributed import check_process_args
 from jaxik.runs._orchestrate import PartWarning, RunError, SweepResult, default_out, folder_sweep, preflight  # noqa: F401
 from jaxik.stats._select import RELAY_AXES
-from jaxik.runs._sweep import OVERRIDE_KEYS, RUN_SPECS, Sweep, load_sweep
+from jaxik.core._run_keys import OVERRIDE_KEYS, RUN_SPECS
+from jaxik.runs._sweep import Sweep, load_sweep
 
 
 def parser(default_sweep: str) -> argparse.ArgumentParser:

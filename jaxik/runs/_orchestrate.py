@@ -38,7 +38,8 @@ from jaxik.runs import _folder
 from jaxik.runs._folder import FolderError, PartSpec
 from jaxik.runs._outputs import FOLDER_FILES, Output, Products
 from jaxik.runs._provenance import compile_seconds, environment, git_dirty, output_sizes, peak_rss_mb, write_meta
-from jaxik.runs._sweep import OVERRIDE_KEYS, Sweep, SweepError, load_sweep
+from jaxik.core._run_keys import OVERRIDE_KEYS
+from jaxik.runs._sweep import Sweep, SweepError, load_sweep
 from jaxik.stats._stats import RATES, REALS, SPREADS, summarize
 
 PARTS = _folder.PARTS

@@ -55,7 +55,8 @@ from jaxik.runs._folder import check_name, count_settings
 from jaxik.paths._families import FAMILIES, Orientation, family_from_name
 from jaxik.core._params import DEFAULT_METHOD, Settings
 from jaxik.core import _registry as _methods
-from jaxik.core._schema import Range, above, check_value, closed, leaves, param, specs
+from jaxik.core._run_keys import MAX_STEPS, RUN_SPECS
+from jaxik.core._schema import check_value, leaves, specs
 from jaxik.batch._table import settings_from
 
 
@@ -76,45 +77,6 @@ def setting_keys() -> dict[str, tuple]:
     return keys
 
 
-# The kernel counts steps in int32, and trajectory ids are int32.
-MAX_STEPS = 2**31 - 1
-MAX_IDS = 2**31 - 1
-
-
-@dataclass(frozen=True)
-class RunKeys:
-    """The run-level keys of a sweep file (its top level), one declaration each: the
-    defaults, ranges and docs of docs/settings.md, the checks of :func:`parse_sweep` and
-    of its ``overrides``, and ``run_sweep.py``'s override flags are all derived from them."""
-
-    name: str = param("", kind="text", doc="the sweep's name, the folder runs/<name>-<timestamp> (default: the "
-                      "file's stem; one safe path component)")
-    description: str = param("", kind="text", doc="free text describing the sweep")
-    seed: int = param(0, kind="int", range=Range(0, 2**32, hi_open=True),
-                      doc="PRNG seed of the path families and the random axes")
-    trajectories: int = param(256, kind="int", range=closed(1, MAX_IDS),
-                              doc="trajectories per setting and family (ids are int32)")
-    dt: float = param(0.01, range=above(0.0), unit="s", doc="time step")
-    duration: float = param(30.0, range=above(0.0), unit="s",
-                            doc="the longest run: steps = round(duration / dt) + 1 (or give steps)")
-    steps: int = param(3001, kind="int", range=closed(2, MAX_STEPS),
-                       doc="time steps T of the longest run, instead of duration (default: from duration)")
-    # Seconds a run goes on after its path's end (issue 12 item 3): the tool holds still at
-    # the last pose, long enough to see the arm settle, short enough that per-run figures
-    # and time-based rates are not dominated by standing still.
-    hold: float = param(1.0, range=Range(0.0, None, finite=False), unit="s",
-                        doc="a run ends hold s after its path's end, at the latest at duration (inf: every "
-                            "run lasts duration)")
-    dtype: str = param("float32", kind="choice", choices=("float32", "float64"), doc="floating-point precision")
-    chunk_size: int = param(4096, kind="int", range=closed(1, None),
-                            doc="rows per chunk (one part file; rows do not depend on it)")
-    worst: int = param(5, kind="int", range=closed(0, None),
-                       doc="trajectories re-simulated with full histories into the recording")
-
-
-RUN_SPECS = {s.key: s for s in specs(RunKeys)}
-# The run-level keys that run_sweep.py overrides with a flag of the same name (--trajectories, ...).
-OVERRIDE_KEYS = ("trajectories", "seed", "dtype")
 DEFAULT_HOLD = RUN_SPECS["hold"].default
 SECTION_KEYS = {"family", "families", "group", "grid", "random", "settings"}
 GROUP_KEYS = {"label", "grid", "random"}
