@@ -4,7 +4,7 @@ writer, kill -9 during the merge, --force on a foreign folder, hostile names.
 One tiny sweep (4 trajectories × 3 settings, 40 steps, two chunks of 9 and 3 rows) is run once into a
 reference folder; each test works on a copy and compares with it. The CLI is called
 in-process (``run_sweep.main``) where no second process is needed; the two real
-processes are a lock holder that loads only ``jaxik/_folder.py`` and the run killed
+processes are a lock holder that loads only ``jaxik/runs/_folder.py`` and the run killed
 during its merge.
 """
 
@@ -25,7 +25,7 @@ import pandas as pd
 import pytest
 
 import jaxik
-from jaxik.runs import _folder
+from jaxik.runs import _folder, _parts
 from jaxik.runs import _orchestrate as R
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,7 +100,7 @@ def test_every_part_is_recorded_in_the_manifest(reference):
     for name, rows, first, last in ((PART0, 9, 0, 8), (PART1, 3, 9, 11)):
         entry = json.loads((out / "parts" / "manifest" / f"{name}.json").read_text())
         assert (entry["chunk"], entry["rows"], entry["first"], entry["last"]) == (int(name[-13:-8]), rows, first, last)
-        assert entry["sha256"] == _folder.file_sha256(out / "parts" / name)
+        assert entry["sha256"] == _parts.file_sha256(out / "parts" / name)
     assert _folder.is_jaxik_folder(out)
 
 
@@ -162,15 +162,15 @@ def test_kill_9_during_the_merge_then_resume_gives_the_uninterrupted_result(refe
     script = textwrap.dedent(f"""
         import os, signal
         import jaxik
-        from jaxik.runs import _folder
-        add = _folder.RowCheck.add
+        from jaxik.runs import _parts
+        add = _parts.RowCheck.add
         calls = []
         def dying_add(self, *a):
             calls.append(1)
             if len(calls) == 2:
                 os.kill(os.getpid(), signal.SIGKILL)
             return add(self, *a)
-        _folder.RowCheck.add = dying_add
+        _parts.RowCheck.add = dying_add
         jaxik.run_sweep({str(copy / "sweep.toml")!r}, {str(copy)!r}, resume=True, outputs=(),
                         paper=False)
     """)
@@ -236,7 +236,7 @@ def test_the_merge_refuses_duplicate_rows_before_writing(copy):
     t = pq.read_table(parts / PART1)
     t = t.set_column(t.schema.get_field_index("setting"), "setting", pa.array([0] * len(t), t.schema.field("setting").type))
     pq.write_table(t, parts / PART1)
-    _folder.record_part(parts, _folder.expected_parts(["seed_like"], 12, 9)[1])  # the manifest agrees
+    _parts.record_part(parts, _parts.expected_parts(["seed_like"], 12, 9)[1])  # the manifest agrees
     before = (copy / "runs.parquet").read_bytes()
     with pytest.raises(R.RunError, match=r"runs table: row \(family 'seed_like', setting 0, trajectory \d\) appears "
                                          r"more than once; runs.parquet was not written"):

@@ -1,6 +1,7 @@
-"""The output folder's guarantees (jaxik.runs._folder) and the strict boundary checks: names,
-paths, the OS lock (against a real second process, and after kill -9), jaxik's marker,
-the parts manifest under faults, the one-row-per-key check and the size refusal."""
+"""The output folder's guarantees (jaxik.runs._folder, _parts, _size) and the strict boundary
+checks: names, paths, the OS lock (against a real second process, and after kill -9),
+jaxik's marker, the parts manifest under faults, the one-row-per-key check and the size
+refusal."""
 
 import os
 import shutil
@@ -19,6 +20,9 @@ import pytest
 
 import jaxik
 from jaxik.runs import _folder as fo
+from jaxik.runs import _parts as pt
+from jaxik.runs import _size as sz
+from jaxik.runs._sweep import count_settings
 from jaxik.core._validate import check_real, check_uint32
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -189,7 +193,7 @@ def test_claim_folder_checks_locks_and_marks(tmp_path):
 N_ROWS, CHUNK = 10, 4  # parts of rows 0-3, 4-7, 8-9 for each family
 
 
-def _write_part(parts: Path, spec: fo.PartSpec, rows=None):
+def _write_part(parts: Path, spec: pt.PartSpec, rows=None):
     rows = np.arange(spec.first, spec.last + 1) if rows is None else np.asarray(rows)
     df = pd.DataFrame({"row": rows, "trajectory": rows % 5, "family": spec.family, "setting": rows // 5,
                        "value": np.sin(rows + 0.5 * (spec.family == "spline"))})
@@ -200,15 +204,15 @@ def _write_part(parts: Path, spec: fo.PartSpec, rows=None):
 def parts(tmp_path):
     d = tmp_path / "parts"
     d.mkdir()
-    specs = fo.expected_parts(["seed_like", "spline"], N_ROWS, CHUNK)
+    specs = pt.expected_parts(["seed_like", "spline"], N_ROWS, CHUNK)
     for s in specs:
         _write_part(d, s)
-        fo.record_part(d, s)
+        pt.record_part(d, s)
     return d, specs
 
 
 def test_expected_parts_follow_the_plan():
-    specs = fo.expected_parts(["seed_like", "spline"], N_ROWS, CHUNK)
+    specs = pt.expected_parts(["seed_like", "spline"], N_ROWS, CHUNK)
     assert [(s.name, s.first, s.last, s.rows) for s in specs[:3]] == [
         ("seed_like-00000.parquet", 0, 3, 4), ("seed_like-00001.parquet", 4, 7, 4), ("seed_like-00002.parquet", 8, 9, 2)]
     assert [s.family for s in specs] == ["seed_like"] * 3 + ["spline"] * 3
@@ -216,15 +220,15 @@ def test_expected_parts_follow_the_plan():
 
 def test_intact_parts_verify(parts):
     d, specs = parts
-    good, bad = fo.verify_parts(d, specs)
+    good, bad = pt.verify_parts(d, specs)
     assert good == specs and bad == []
-    entry = __import__("json").loads((d / fo.MANIFEST / f"{specs[4].name}.json").read_text())
+    entry = __import__("json").loads((d / pt.MANIFEST / f"{specs[4].name}.json").read_text())
     assert entry["chunk"] == 1 and entry["family"] == "spline" and (entry["first"], entry["last"], entry["rows"]) == (4, 7, 4)
-    assert entry["sha256"] == fo.file_sha256(d / specs[4].name) and len(entry["sha256"]) == 64
+    assert entry["sha256"] == pt.file_sha256(d / specs[4].name) and len(entry["sha256"]) == 64
 
 
 def _only_bad(d, specs):
-    good, bad = fo.verify_parts(d, specs)
+    good, bad = pt.verify_parts(d, specs)
     assert len(good) + len(bad) == len(specs)
     return {s.name: why for s, why in bad}
 
@@ -252,7 +256,7 @@ def test_faulty_parts_are_named_with_the_reason(parts):
 def test_a_part_copied_with_its_manifest_entry_is_caught(parts):
     d, specs = parts
     shutil.copy(d / specs[0].name, d / specs[1].name)
-    shutil.copy(d / fo.MANIFEST / f"{specs[0].name}.json", d / fo.MANIFEST / f"{specs[1].name}.json")
+    shutil.copy(d / pt.MANIFEST / f"{specs[0].name}.json", d / pt.MANIFEST / f"{specs[1].name}.json")
     bad = _only_bad(d, specs)
     assert list(bad) == [specs[1].name]
     assert "does not match the plan" in bad[specs[1].name] and "chunk 0 (expected 1)" in bad[specs[1].name]
@@ -262,14 +266,14 @@ def test_parts_with_wrong_ids_or_family_are_caught_even_if_recorded(parts):
     # A writer bug (not a user's copy): the manifest is consistent but the content is not.
     d, specs = parts
     _write_part(d, specs[1], rows=[4, 5, 5, 7])  # duplicated row, one missing
-    fo.record_part(d, specs[1])
-    wrong = fo.PartSpec(specs[2].name, "spline", 2, 8, 9)
+    pt.record_part(d, specs[1])
+    wrong = pt.PartSpec(specs[2].name, "spline", 2, 8, 9)
     _write_part(d, wrong)
-    fo.record_part(d, specs[2])
+    pt.record_part(d, specs[2])
     (d / specs[3].name).write_bytes(b"PAR1 not really parquet PAR1")
-    fo.record_part(d, specs[3])
-    (d / fo.MANIFEST / f"{specs[4].name}.json").unlink()  # the process died between part and entry
-    (d / fo.MANIFEST / f"{specs[5].name}.json").write_text("{not json")
+    pt.record_part(d, specs[3])
+    (d / pt.MANIFEST / f"{specs[4].name}.json").unlink()  # the process died between part and entry
+    (d / pt.MANIFEST / f"{specs[5].name}.json").write_text("{not json")
     bad = _only_bad(d, specs)
     assert set(bad) == {s.name for s in specs[1:]}
     assert "ids 4..7" in bad[specs[1].name] and "once each" in bad[specs[1].name]
@@ -278,9 +282,9 @@ def test_parts_with_wrong_ids_or_family_are_caught_even_if_recorded(parts):
     assert "not in the manifest" in bad[specs[4].name]
     assert bad[specs[5].name] == "unreadable manifest entry"
     for s in specs[1:]:
-        fo.forget_part(d, s)
-        assert not (d / s.name).exists() and not (d / fo.MANIFEST / f"{s.name}.json").exists()
-    assert not list(d.glob("*.tmp")) and not list((d / fo.MANIFEST).glob("*.tmp"))
+        pt.forget_part(d, s)
+        assert not (d / s.name).exists() and not (d / pt.MANIFEST / f"{s.name}.json").exists()
+    assert not list(d.glob("*.tmp")) and not list((d / pt.MANIFEST).glob("*.tmp"))
 
 
 # ---------------------------------------------------------------- one row per key
@@ -289,11 +293,20 @@ def _runs(families=("seed_like", "spline"), n_set=3, n_traj=4):
     return pd.DataFrame({"family": np.asarray(families, object)[f.ravel()], "setting": s.ravel(), "trajectory": t.ravel()})
 
 
+def _count(table, families=("seed_like", "spline"), n_set=3, n_traj=4):
+    """The rows of a whole table through one RowCheck (DataFrame or Arrow table)."""
+    col = (lambda k: table.column(k).to_numpy(zero_copy_only=False)) if isinstance(table, pa.Table) \
+        else (lambda k: table[k].to_numpy())
+    check = pt.RowCheck(list(families), n_set, n_traj)
+    check.add(col("family"), col("setting"), col("trajectory"))
+    return check.finish()
+
+
 def test_unique_rows_accepts_exactly_one_row_per_key():
     runs = _runs()
-    assert fo.check_unique_rows(runs, ["seed_like", "spline"], 3, 4) == 24
-    assert fo.check_unique_rows(pa.Table.from_pandas(runs.sample(frac=1, random_state=0)), ["seed_like", "spline"], 3, 4) == 24
-    check = fo.RowCheck(["seed_like", "spline"], 3, 4)  # streamed part by part, as a merge does
+    assert _count(runs) == 24
+    assert _count(pa.Table.from_pandas(runs.sample(frac=1, random_state=0))) == 24
+    check = pt.RowCheck(["seed_like", "spline"], 3, 4)  # streamed part by part, as a merge does
     for part in np.array_split(np.arange(24), 5):
         sub = runs.iloc[part]
         check.add(sub["family"], sub["setting"], sub["trajectory"])
@@ -309,40 +322,40 @@ def test_unique_rows_accepts_exactly_one_row_per_key():
 ])
 def test_unique_rows_refuses_duplicates_gaps_and_strays(edit, why):
     with pytest.raises(fo.FolderError) as e:
-        fo.check_unique_rows(edit(_runs()), ["seed_like", "spline"], 3, 4)
+        _count(edit(_runs()))
     assert why in str(e.value)
 
 
 # ---------------------------------------------------------------- size
 def test_estimate_refuses_runaway_sizes_before_allocating():
-    est = fo.estimate(1000, 6, 3001, "float32", n_families=2)
+    est = sz.estimate(1000, 6, 3001, "float32", n_families=2)
     assert (est.rows, est.settings, est.steps) == (12000, 6, 3001)
-    assert est.memory_bytes == fo.BASE_BYTES + 12000 * fo.ROW_BYTES + 6 * fo.SETTING_BYTES
+    assert est.memory_bytes == sz.BASE_BYTES + 12000 * sz.ROW_BYTES + 6 * sz.SETTING_BYTES
     assert est.seconds == pytest.approx(12000 * 3001 / 2.66e6)
-    assert fo.check_size(est, memory=8 * 2**30) is est
-    with pytest.raises(fo.SizeError, match=r"trajectories = 1,000,000,000,000: at most 2,147,483,647"):
-        fo.check_size(fo.estimate(10**12, 1, 3001), n_trajectories=10**12, max_rows=10**15)
-    with pytest.raises(fo.SizeError) as e:
-        fo.check_size(fo.estimate(256, 10**9, 3001), memory=16 * 2**30)
+    assert sz.check_size(est, memory=8 * 2**30) is est
+    with pytest.raises(sz.SizeError, match=r"trajectories = 1,000,000,000,000: at most 2,147,483,647"):
+        sz.check_size(sz.estimate(10**12, 1, 3001), n_trajectories=10**12, max_rows=10**15)
+    with pytest.raises(sz.SizeError) as e:
+        sz.check_size(sz.estimate(256, 10**9, 3001), memory=16 * 2**30)
     msg = str(e.value)
     assert "256,000,000,000 rows (1,000,000,000 settings)" in msg and "16 GB available" in msg and "--max-rows" in msg
-    with pytest.raises(fo.SizeError, match=r"--max-rows 10,000: 12,000 rows"):
-        fo.check_size(est, max_rows=10_000)
-    assert fo.check_size(fo.estimate(10**6, 100, 10), max_rows=10**8).rows == 10**8  # the user raised the limit
-    free = fo.available_memory()
+    with pytest.raises(sz.SizeError, match=r"--max-rows 10,000: 12,000 rows"):
+        sz.check_size(est, max_rows=10_000)
+    assert sz.check_size(sz.estimate(10**6, 100, 10), max_rows=10**8).rows == 10**8  # the user raised the limit
+    free = sz.available_memory()
     assert free is None or 2**20 < free < 2**50
 
 
 def test_count_settings_matches_the_parser_without_expanding():
     for f in sorted(SWEEPS.glob("*.toml")):
         doc = tomllib.loads(f.read_text())
-        assert fo.count_settings(doc) == len(jaxik.load_sweep(f).settings), f.name
+        assert count_settings(doc) == len(jaxik.load_sweep(f).settings), f.name
     huge = tomllib.loads("[random]\ndq7 = {low = 0.01, high = 0.1, count = 1_000_000_000}\n"
                          "[grid]\nJ_th = [0.8, 0.9]\n")
-    assert fo.count_settings(huge) == 2 * 10**9
+    assert count_settings(huge) == 2 * 10**9
     groups = tomllib.loads("[[group]]\nmethod = 'fixed'\n[[group]]\n[group.grid]\nJ_th = [0.8, 0.9, 0.95]\n"
                            "q7_dot = [0.1, 0.2]\n[group.random]\ndq7 = {low = 0.01, high = 0.1, count = 5}\n")
-    assert fo.count_settings(groups) == 1 + 3 * 2 * 5
+    assert count_settings(groups) == 1 + 3 * 2 * 5
 
 
 def test_setting_bytes_bounds_the_measured_cost_of_a_setting():
@@ -358,7 +371,7 @@ def test_setting_bytes_bounds_the_measured_cost_of_a_setting():
     finally:
         tracemalloc.stop()
     assert np.shape(table.gen.J_th) == (500,)
-    assert 200 < peak / 500 < fo.SETTING_BYTES
+    assert 200 < peak / 500 < sz.SETTING_BYTES
 
 
 # ---------------------------------------------------------------- strict boundary checks

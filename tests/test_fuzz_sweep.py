@@ -24,7 +24,8 @@ from hypothesis import strategies as st
 import jaxik
 from jaxik import SweepError
 from jaxik.runs import _orchestrate as R
-from jaxik.runs._folder import FolderError, count_settings
+from jaxik.runs._folder import FolderError
+from jaxik.runs._sweep import count_settings
 from jaxik.runs._sweep import RUN_KEYS, setting_keys
 
 # JAXIK_FUZZ_EXAMPLES=5000 searches deeper (by hand); the suite's default stays small.

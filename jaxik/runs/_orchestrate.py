@@ -5,12 +5,13 @@ finish under ``parts/``) → ``runs.parquet`` → summary, recording and report.
 ``sweep.toml`` and ``meta.json`` record what it holds, so ``resume`` finishes only the
 missing chunks and refuses a folder written by a different sweep.
 
-The folder's guarantees are :mod:`jaxik.runs._folder`'s: everything (sweep, options, size,
-path) is validated before the folder is created; process 0 holds the folder's exclusive
-lock for the whole run; ``--force`` replaces only a folder holding jaxik's marker; every
-part is recorded in the manifest once written and verified on resume (a part that fails
-is recomputed, with a :class:`PartWarning` naming it); the merged table is checked to hold
-exactly one row per (family, setting, trajectory) before it replaces ``runs.parquet``.
+The folder's guarantees are :mod:`jaxik.runs._folder`'s, :mod:`jaxik.runs._parts`' and
+:mod:`jaxik.runs._size`'s: everything (sweep, options, size, path) is validated before the
+folder is created; process 0 holds the folder's exclusive lock for the whole run;
+``--force`` replaces only a folder holding jaxik's marker; every part is recorded in the
+manifest once written and verified on resume (a part that fails is recomputed, with a
+:class:`PartWarning` naming it); the merged table is checked to hold exactly one row per
+(family, setting, trajectory) before it replaces ``runs.parquet``.
 """
 
 from __future__ import annotations
@@ -34,8 +35,9 @@ from jaxik.batch._batch import chunk_columns, assemble, group_settings, make_pla
 from jaxik.batch._table import setting_columns, settings_frame
 from jaxik.core import _registry
 from jaxik.runs import _distributed as dist
-from jaxik.runs import _folder
-from jaxik.runs._folder import FolderError, PartSpec
+from jaxik.runs import _folder, _parts, _size
+from jaxik.runs._folder import FolderError
+from jaxik.runs._parts import PartSpec
 from jaxik.runs._outputs import FOLDER_FILES, Output, Products
 from jaxik.runs._provenance import compile_seconds, environment, git_dirty, output_sizes, peak_rss_mb, write_meta
 from jaxik.runs._sweep import Sweep, load_sweep
@@ -75,7 +77,7 @@ def tasks(sweep: Sweep) -> list[Task]:
 def part_specs(sweep: Sweep) -> list[PartSpec]:
     """What every part of the plan must hold, in task order (:func:`tasks`)."""
     plan = sweep_plan(sweep)
-    return _folder.expected_parts([f.name for f in sweep.families], plan.n_rows, plan.chunk_size)
+    return _parts.expected_parts([f.name for f in sweep.families], plan.n_rows, plan.chunk_size)
 
 
 def check_resume_folder(out: FsPath, sweep: Sweep) -> None:
@@ -102,14 +104,14 @@ def check_resume_folder(out: FsPath, sweep: Sweep) -> None:
 
 def preflight(sweep: Sweep, out, *, resume: bool = False, force: bool = False, max_rows: int | None = None) -> FsPath:
     """Every check a run makes before it creates or changes anything: the size of the plan
-    (:func:`jaxik.runs._folder.check_size`, ``--max-rows``), the settings (built once, so values
+    (:func:`jaxik.runs._size.check_size`, ``--max-rows``), the settings (built once, so values
     that pass validation cannot fail after the folder is set up), the output path and what
     may be done with it (:func:`jaxik.runs._folder.check_out`, ``check_reuse``) and, on resume,
     the folder's ``meta.json`` and ``parts/``. Returns the absolute folder. Raises
     :class:`jaxik.runs._folder.FolderError` or :class:`RunError`."""
-    est = _folder.estimate(sweep.trajectories, len(sweep.settings), sweep.steps, sweep.dtype,
-                           n_families=len(sweep.families))
-    _folder.check_size(est, max_rows=max_rows, n_trajectories=sweep.trajectories)
+    est = _size.estimate(sweep.trajectories, len(sweep.settings), sweep.steps, sweep.dtype,
+                         n_families=len(sweep.families))
+    _size.check_size(est, max_rows=max_rows, n_trajectories=sweep.trajectories)
     sweep.build_settings()
     out = _folder.check_out(out, "--resume" if resume else "--out")
     _folder.check_reuse(out, force=force, resume=resume)
@@ -135,7 +137,7 @@ def prepare_folder(out: FsPath, sweep: Sweep, mode: str) -> list[int]:
     """Set up the claimed (locked) folder for ``mode`` (``"new"``, ``"replace"``,
     ``"resume"``) and return the indices of the tasks still to compute.
 
-    On resume every part is verified against the manifest (:func:`jaxik.runs._folder.verify_parts`);
+    On resume every part is verified against the manifest (:func:`jaxik.runs._parts.verify_parts`);
     a part that fails is removed with its entry and recomputed, and a
     :class:`PartWarning` names it and says why. A missing part is simply computed.
     """
@@ -145,10 +147,10 @@ def prepare_folder(out: FsPath, sweep: Sweep, mode: str) -> list[int]:
         check_resume_folder(out, sweep)  # again, under the lock
         for p in parts.glob("*.tmp"):  # a part being written when the run died
             p.unlink()
-        _, bad = _folder.verify_parts(parts, specs)
+        _, bad = _parts.verify_parts(parts, specs)
         failed = [(spec, why) for spec, why in bad if why != "missing"]
         for spec, why in failed:
-            _folder.forget_part(parts, spec)
+            _parts.forget_part(parts, spec)
         if failed:
             names = "; ".join(f"{spec.name} ({why})" for spec, why in failed)
             warnings.warn(f"{out}: {len(failed)} part(s) failed verification and are recomputed: {names}",
@@ -184,7 +186,7 @@ def compute(out: FsPath, sweep: Sweep, todo: list[Task], progress=None) -> dict:
         tmp = parts / (t.part_name(sweep) + ".tmp")
         df.to_parquet(tmp, index=False)
         tmp.replace(parts / t.part_name(sweep))  # a part exists only once complete
-        _folder.record_part(parts, specs[t.part_name(sweep)])  # then its manifest entry
+        _parts.record_part(parts, specs[t.part_name(sweep)])  # then its manifest entry
         rows_done += len(df)
         if progress is not None:
             progress(len(df) * sweep.steps)
@@ -198,15 +200,15 @@ def merge(out: FsPath, sweep: Sweep) -> None:
     """Stream every part (in task order) into ``runs.parquet``, one part in memory at a time.
 
     Every part is verified first (processes > 0 wrote theirs), and the rows are counted
-    as they stream by (:class:`jaxik.runs._folder.RowCheck`): the table replaces
+    as they stream by (:class:`jaxik.runs._parts.RowCheck`): the table replaces
     ``runs.parquet`` only if it holds exactly one row per (family, setting, trajectory).
     """
-    _, bad = _folder.verify_parts(out / PARTS, part_specs(sweep))
+    _, bad = _parts.verify_parts(out / PARTS, part_specs(sweep))
     if bad:
         spec, why = bad[0]
         raise RunError(f"{out}: {len(bad)} part(s) cannot be merged, e.g. {spec.name} ({why}); "
                        f"complete them with --resume {out}")
-    check = _folder.RowCheck([f.name for f in sweep.families], len(sweep.settings), sweep.trajectories)
+    check = _parts.RowCheck([f.name for f in sweep.families], len(sweep.settings), sweep.trajectories)
     tmp = out / "runs.parquet.tmp"
     writer = None
     try:
@@ -303,7 +305,7 @@ def run_sweep(sweep, out=None, *, resume: bool = False, force: bool = False, ove
         group: a multi-process :class:`jaxik.runs._distributed.Group` (from
             ``jaxik.runs._distributed.start``); default: this process alone.
         max_rows: refuse a plan of more rows than this (default: what the machine's
-            available memory allows, :func:`jaxik.runs._folder.check_size`).
+            available memory allows, :func:`jaxik.runs._size.check_size`).
         stage: called as ``stage(text)`` before each output is written (process 0), so
             a caller can show what the run is doing after the last chunk.
 

@@ -45,13 +45,14 @@ import hashlib
 import itertools
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path as FsPath
 from typing import Any
 
 import numpy as np
 
-from jaxik.runs._folder import check_name, count_settings
+from jaxik.runs._folder import check_name
 from jaxik.paths._families import FAMILIES, Orientation, family_from_name
 from jaxik.core._params import DEFAULT_METHOD, Settings
 from jaxik.core import _registry as _methods
@@ -89,7 +90,7 @@ SECTION_KEYS = {"family", "families", "group", "grid", "random", "settings"}
 GROUP_KEYS = {"label", "grid", "random"}
 RANDOM_KEYS = {"dist", "low", "high", "count"}
 # Settings are expanded into Python dicts and Settings (measured < 4 KB each, see
-# jaxik.runs._folder.SETTING_BYTES): 10**6 of them stay within a few GB.
+# jaxik.runs._size.SETTING_BYTES): 10**6 of them stay within a few GB.
 MAX_SETTINGS = 10**6
 # The kernel counts steps in int32.
 MAX_STEPS = 2**31 - 1
@@ -246,6 +247,34 @@ def _check_float32(file: str, items) -> None:
                     if isinstance(y, (int, float)) and not isinstance(y, bool) and abs(y) > big:
                         raise SweepError(f"{file}: {key} = {v!r}: beyond float32 (|x| <= {big:.4g}); "
                                          "use dtype = \"float64\" or a smaller value")
+
+
+def count_settings(doc: Mapping) -> int:
+    """The number of settings a parsed sweep document expands to, without expanding it.
+
+    Reads only the shapes (lengths of grid lists, ``count`` of random axes) of the
+    top-level or ``[[group]]`` tables; values are validated later by the parser. Call it
+    right after ``tomllib.loads`` and refuse before any axis is drawn or multiplied.
+    """
+    def group_count(g) -> int:
+        if not isinstance(g, Mapping):
+            return 1
+        n = 1
+        grid = g.get("grid", {})
+        if isinstance(grid, Mapping):
+            for v in grid.values():
+                n *= len(v) if isinstance(v, list) else 1
+        rand = g.get("random", {})
+        if isinstance(rand, Mapping):
+            for spec in rand.values():
+                c = spec.get("count", 1) if isinstance(spec, Mapping) else 1
+                n *= c if isinstance(c, int) and not isinstance(c, bool) and c > 0 else 1
+        return n
+
+    groups = doc.get("group")
+    if isinstance(groups, list):
+        return sum(group_count(g) for g in groups)
+    return group_count(doc)
 
 
 def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None) -> Sweep:
