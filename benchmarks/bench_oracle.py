@@ -1,4 +1,4 @@
-"""Wall time and cell-evaluations/s of the feasibility oracle (``jaxik.methods._oracle.oracle_batch``).
+"""Wall time and cell-evaluations/s of the feasibility oracle (``jaxik.methods._oracle_dp.oracle_batch``).
 
     python benchmarks/bench_oracle.py                       # 512 seed_like paths x 3001 steps, default grid
     python benchmarks/bench_oracle.py --paths 32            # smaller run (extrapolate linearly in paths)
@@ -47,7 +47,7 @@ import numpy as np  # noqa: E402
 from jax.sharding import PartitionSpec as P  # noqa: E402
 
 import jaxik  # noqa: E402
-from jaxik.methods import _oracle  # noqa: E402
+from jaxik.methods import _oracle_dp  # noqa: E402
 from jaxik.paths._families import family_from_name  # noqa: E402
 
 
@@ -57,7 +57,7 @@ def main():
     ap.add_argument("--steps", type=int, default=3001)
     ap.add_argument("--dt", type=float, default=0.01)
     ap.add_argument("--family", default="seed_like")
-    ap.add_argument("--block", type=int, default=_oracle.DEFAULT_BLOCK)
+    ap.add_argument("--block", type=int, default=_oracle_dp.DEFAULT_BLOCK)
     ap.add_argument("--batch-size", type=int, default=None, help="rows vmapped together inside lax.map")
     ap.add_argument("--step-cost", action="store_true", help="time the relay and gradient steps instead")
     ap.add_argument("--legacy-fusion", action="store_true",
@@ -75,12 +75,12 @@ def main():
     paths = jaxik.sample_family(fam, 0, np.arange(n))
     settings = jaxik.Settings()
     table = jaxik.stack_settings([settings] * n)
-    half = _oracle.half_width(settings.gen.q7_dot, settings.arm.q7_max, args.dt, 1)
+    half = _oracle_dp.half_width(settings.gen.q7_dot, settings.arm.q7_max, args.dt, 1)
     mesh = jax.sharding.Mesh(np.asarray(devices), ("rows",))
 
     def local(p, s):
-        return _oracle.oracle_batch(p, s, args.steps, args.dt, half=half, block=args.block,
-                                    batch_size=args.batch_size)
+        return _oracle_dp.oracle_batch(p, s, args.steps, args.dt, half=half, block=args.block,
+                                       batch_size=args.batch_size)
 
     fn = jax.jit(jax.shard_map(local, mesh=mesh, in_specs=(P("rows"), P("rows")), out_specs=P("rows"),
                                check_vma=False))

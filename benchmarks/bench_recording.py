@@ -41,20 +41,22 @@ def main(argv=None) -> int:
     import pandas as pd
 
     import jaxik
-    from jaxik.runs import _orchestrate as R
+    from jaxik.outputs._recording import record
+    from jaxik.outputs._scenario import paper_scenario
+    from jaxik.runs._orchestrate import load_runs
 
     sweep = jaxik.load_sweep(args.folder / "sweep.toml")
-    runs = R.load_runs(args.folder)
+    runs = load_runs(args.folder)
     summary = pd.read_parquet(args.folder / "summary.parquet")
     out_dir = Path(tempfile.mkdtemp()) if args.out is None else args.out.parent
     out = args.out or out_dir / "recording.rrd"
     res: dict = {"folder": str(args.folder), "load_before": os.getloadavg()[0]}
     t0, c0 = time.perf_counter(), _cpu()
-    scenario = R.paper_scenario(summary, dt=sweep.dt, dtype=sweep.dtype)
+    scenario = paper_scenario(summary, dt=sweep.dt, dtype=sweep.dtype)
     res["paper_scenario_s"], res["paper_scenario_cpu_s"] = time.perf_counter() - t0, _cpu() - c0
     for name in ("record_cold", "record_warm"):
         t0, c0 = time.perf_counter(), _cpu()
-        path = R.record(out_dir, sweep, runs, summary, "# Findings\n", paper_runs=scenario) if args.out is None \
+        path = record(out_dir, sweep, runs, summary, "# Findings\n", paper_runs=scenario) if args.out is None \
             else _record_to(out, sweep, runs, summary, scenario)
         res[name + "_s"], res[name + "_cpu_s"] = time.perf_counter() - t0, _cpu() - c0
     res["bytes"] = Path(path).stat().st_size
@@ -73,9 +75,9 @@ def main(argv=None) -> int:
 
 
 def _record_to(out: Path, sweep, runs, summary, scenario):
-    from jaxik.runs import _orchestrate as R
+    from jaxik.outputs._recording import record
 
-    path = R.record(out.parent, sweep, runs, summary, "# Findings\n", paper_runs=scenario)
+    path = record(out.parent, sweep, runs, summary, "# Findings\n", paper_runs=scenario)
     return path if path == out else Path(path).replace(out)
 
 

@@ -85,11 +85,12 @@ def _patch_exact_math():
     fm.atan2, fm.arccos, fm.arcsin = jnp.arctan2, jnp.arccos, jnp.arcsin
 
 
-def _pair_metrics_batch_minor(paths, settings, steps, dt, unroll):
-    """Prototype of ``jaxik.engine._kernel._pair_metrics`` with the batch axis *last* in the
-    carry and the settings (``vmap(..., in_axes=-1, out_axes=-1)``): a per-joint leaf is
-    ``(6, B)``, not ``(B, 6)``, so no array of the loop has a size-6/7 minor axis. The
-    per-sample code is unchanged."""
+def _pair_run_batch_minor(method, paths, settings, steps, dt, unroll, hold=None, static=()):
+    """Prototype of ``jaxik.engine._kernel._pair_run`` (same signature and result) with the
+    batch axis *last* in the carry and the settings (``vmap(..., in_axes=-1, out_axes=-1)``):
+    a per-joint leaf is ``(6, B)``, not ``(B, 6)``, so no array of the loop has a size-6/7
+    minor axis. The per-sample code is unchanged; a step method only, every row runs all
+    ``steps`` (no ``hold``, no early end, no skipped J± probes)."""
     import jax
     import jax.numpy as jnp
 
@@ -103,11 +104,11 @@ def _pair_metrics_batch_minor(paths, settings, steps, dt, unroll):
     batch = paths.orientation.angle.shape[0]
     last = lambda t: jax.tree.map(lambda x: jnp.moveaxis(x, 0, -1), t)  # noqa: E731
     st_t, paths_t = last(settings), last(paths)
-    carry0 = jax.vmap(lambda _: _step.init(dtype), out_axes=-1)(jnp.arange(batch))
+    carry0 = jax.vmap(lambda _: _step.init(dtype, 0.0, method), out_axes=-1)(jnp.arange(batch))
 
     def one(carry, path, st, k, t):
         s = arc_length_at(path, t, st.tool_speed)
-        carry, _, _ = _step.step(carry, evaluate(path, s), s, t, k, st, dt)
+        carry, _, _ = _step.step(carry, evaluate(path, s), s, t, k, st, dt, method)
         return carry
 
     def body(carry, k):
@@ -117,21 +118,20 @@ def _pair_metrics_batch_minor(paths, settings, steps, dt, unroll):
     carry, _ = jax.lax.scan(body, carry0, jnp.arange(steps, dtype=jnp.int32), unroll=unroll)
     t_end = jnp.asarray(steps - 1, dtype) * dt
     s_end = jax.vmap(lambda p, v: arc_length_at(p, t_end, v))(paths, settings.tool_speed)
-    return jax.vmap(lambda c, se: _step.finish(c, se, t_end, dt), in_axes=(-1, 0))(carry, s_end)
+    m = jax.vmap(lambda c, se, st: _step.finish(c, se, t_end, dt, st), in_axes=(-1, 0, -1))(carry, s_end, st_t)
+    return m, jax.vmap(lambda c: _step.extras(c, method), in_axes=-1)(carry)
 
 
 def _patch_batch_minor():
-    """Experiment: the batch kernel with ``_pair_metrics_batch_minor``."""
-    import jax
-
+    """Experiment: the batch kernel with ``_pair_run_batch_minor`` (``pair_metrics``, hence
+    ``jaxik.batch_metrics``, and the chunk runner of ``run_batch`` look it up when they trace)."""
     import jaxik.engine._kernel as Bt
 
-    Bt._pair_metrics = _pair_metrics_batch_minor
-    Bt._pair_metrics_jit = jax.jit(_pair_metrics_batch_minor, static_argnums=(2, 3, 4))
+    Bt._pair_run = _pair_run_batch_minor
     Bt._chunk_runner.cache_clear()
 
 
-# skip_probes and ori_asin landed in jaxik (_batch._pair_run, _metrics.update): measure them
+# skip_probes and ori_asin landed in jaxik (engine/_kernel._pair_run, engine/_metrics.update): measure them
 # with --baseline against a checkout from before (benchmarks/README.md).
 PATCHES = {"batch_minor": _patch_batch_minor, "fast_trig": _patch_fast_trig,
            "exact_math": _patch_exact_math}
@@ -182,23 +182,25 @@ def _local_kernel(jax, B, T, dtype, unroll, layout, shard):
     """The engine's structure written out here: jit(scan(vmap(step))) or jit(vmap(scan(step)))."""
     import jax.numpy as jnp
 
+    import jaxik
     from jaxik.engine import _step
     from jaxik.paths._geometry import arc_length_at, evaluate
 
     dt = DT
+    method = jaxik.methods.get(jaxik.Settings().method)  # the settings of _batch: the default
 
     def one(carry, path, st, k, t):
         s = arc_length_at(path, t, st.tool_speed)
-        carry, _, _ = _step.step(carry, evaluate(path, s), s, t, k, st, jnp.asarray(dt, dtype))
+        carry, _, _ = _step.step(carry, evaluate(path, s), s, t, k, st, jnp.asarray(dt, dtype), method)
         return carry
 
     def finish(carry, path, st):
         t_end = jnp.asarray(T - 1, dtype) * dt
-        return _step.finish(carry, arc_length_at(path, t_end, st.tool_speed), t_end, jnp.asarray(dt, dtype))
+        return _step.finish(carry, arc_length_at(path, t_end, st.tool_speed), t_end, jnp.asarray(dt, dtype), st)
 
     def scan_vmap(paths, settings):
         n = paths.orientation.angle.shape[0]
-        carry0 = jax.vmap(lambda _: _step.init(dtype))(jnp.arange(n))
+        carry0 = jax.vmap(lambda _: _step.init(dtype, 0.0, method))(jnp.arange(n))
 
         def body(carry, k):
             t = k.astype(dtype) * dt
@@ -212,7 +214,8 @@ def _local_kernel(jax, B, T, dtype, unroll, layout, shard):
             def body(carry, k):
                 return one(carry, path, st, k, k.astype(dtype) * dt), None
 
-            carry, _ = jax.lax.scan(body, _step.init(dtype), jnp.arange(T, dtype=jnp.int32), unroll=unroll)
+            carry, _ = jax.lax.scan(body, _step.init(dtype, 0.0, method), jnp.arange(T, dtype=jnp.int32),
+                                   unroll=unroll)
             return finish(carry, path, st)
 
         return jax.vmap(row)(paths, settings)
@@ -490,10 +493,11 @@ def _scope_stages(jax):
     op names say which stage an op came from (profile only; numerics unchanged)."""
     import functools
 
-    import jaxik.methods._relay as G
+    import jaxik.core._program as Pr
+    import jaxik.engine._kernel as Bt
     import jaxik.engine._metrics as M
+    import jaxik.methods._relay as G
     import jaxik.paths._geometry as Pa
-    import jaxik.engine._step as S
 
     def scoped(fn, tag):
         @functools.wraps(fn)
@@ -503,17 +507,15 @@ def _scope_stages(jax):
 
         return g
 
-    G.ik = scoped(G.ik, "ik_probe")
-    G.indicators = scoped(G.indicators, "indicators")
-    G.combine = scoped(G.combine, "indicators")
-    if hasattr(G, "decide"):  # absent in checkouts before the generator's split
-        G.decide = scoped(G.decide, "relay_decision")
+    # probe (jaxik.core._program) looks ik, indicators and combine up when it traces, the
+    # relay's stages look decide up, and _step calls metrics.update through the module.
+    Pr.ik = scoped(Pr.ik, "ik_probe")
+    Pr.indicators = scoped(Pr.indicators, "indicators")
+    Pr.combine = scoped(Pr.combine, "indicators")
+    G.decide = scoped(G.decide, "relay_decision")
     M.fk = scoped(M.fk, "drive_fk")
     M.update = scoped(M.update, "metric_update")
-    S.metrics.update = M.update
     Pa.evaluate = scoped(Pa.evaluate, "path_eval")
-    import jaxik.engine._kernel as Bt
-
     Bt.evaluate = Pa.evaluate
 
 
