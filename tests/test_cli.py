@@ -144,36 +144,7 @@ def test_recording_holds_the_runs(finished):
     assert any(p.startswith("/overview") for p in paths)
 
 
-def test_existing_folder_is_refused(finished, cache):
-    sweep, out, _ = finished
-    before = (out / "runs.parquet").stat().st_mtime_ns
-    p = _run([str(sweep), "--out", str(out), "--quiet"], cache)
-    assert p.returncode == 2
-    assert "exists and is not empty; pass --force" in p.stderr
-    assert (out / "runs.parquet").stat().st_mtime_ns == before
-
-
-def test_bad_sweep_exits_2_and_writes_nothing(tmp_path, cache):
-    bad = tmp_path / "bad.toml"
-    bad.write_text(SWEEP.replace("J_th = [0.85, 0.9]", "J_th = [0.85, 1.9]"))
-    out = tmp_path / "never"
-    p = _run([str(bad), "--out", str(out)], cache)
-    assert p.returncode == 2
-    assert f"{bad}: group[1].grid.J_th[1] = 1.9: out of range" in p.stderr
-    assert not out.exists()
-    p = _run([str(tmp_path / "missing.toml")], cache)
-    assert p.returncode == 2 and "no such sweep file" in p.stderr
-
-
-def test_help_explains_every_option(cache):
-    p = _run(["--help"], cache)
-    assert p.returncode == 0
-    for opt in ("--out", "--trajectories", "--seed", "--dtype", "--force", "--resume", "--coordinator",
-                "--num-processes", "--process-id", "--device"):
-        assert opt in p.stdout
-
-
-# In-process (no JAX start, no compile): each refusal happens before the folder or a kernel exists.
+# In-process (no interpreter start, no compile): each refusal happens before the folder or a kernel exists.
 @pytest.fixture(scope="module")
 def main():
     import importlib.util
@@ -182,6 +153,35 @@ def main():
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod.main
+
+
+def test_existing_folder_is_refused(finished, main, capsys):
+    sweep, out, _ = finished
+    before = (out / "runs.parquet").stat().st_mtime_ns
+    assert main([str(sweep), "--out", str(out), "--quiet"]) == 2
+    assert "exists and is not empty; pass --force" in capsys.readouterr().err
+    assert (out / "runs.parquet").stat().st_mtime_ns == before
+
+
+def test_bad_sweep_exits_2_and_writes_nothing(tmp_path, main, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SWEEP.replace("J_th = [0.85, 0.9]", "J_th = [0.85, 1.9]"))
+    out = tmp_path / "never"
+    assert main([str(bad), "--out", str(out)]) == 2
+    assert f"{bad}: group[1].grid.J_th[1] = 1.9: out of range" in capsys.readouterr().err
+    assert not out.exists()
+    assert main([str(tmp_path / "missing.toml")]) == 2
+    assert "no such sweep file" in capsys.readouterr().err
+
+
+def test_help_explains_every_option(main, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    for opt in ("--out", "--trajectories", "--seed", "--dtype", "--force", "--resume", "--coordinator",
+                "--num-processes", "--process-id", "--device"):
+        assert opt in out
 
 
 @pytest.mark.parametrize("args, why", [

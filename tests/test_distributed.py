@@ -81,6 +81,17 @@ def box(tmp_path_factory):
     return box
 
 
+@pytest.fixture(scope="module")
+def main():
+    """``run_sweep.main`` in this process (for options refused before JAX starts)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("run_sweep_cli", CLI)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.main
+
+
 def slurm_job_id() -> int:
     """A job id whose coordinator port (JAX's SLURM rule: 61440 + id % 4096) is free."""
     for job in range(os.getpid() % 4096, os.getpid() % 4096 + 4096):
@@ -216,7 +227,7 @@ def test_killed_process_chunks_are_redone_on_resume(box):
 
 
 # ------------------------------------------------------------------ bad input
-def test_bad_input_is_refused_with_exit_code_2_and_nothing_overwritten(box):
+def test_bad_input_is_refused_with_exit_code_2_and_nothing_overwritten(box, main, capsys):
     root = box["root"]
     victim = root / "victim"  # a finished run that no refused command may touch
     victim.mkdir()
@@ -226,20 +237,27 @@ def test_bad_input_is_refused_with_exit_code_2_and_nothing_overwritten(box):
     before = snapshot(victim)
     dead_port = free_port()
     pipes = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    # Everything at once: these wait on timeouts and imports, not on the CPU.
+    # Processes only where the runtime is joined (the others are refused before JAX starts,
+    # so they run in this process, without an interpreter start and import each).
     running = {
         "unreachable": cli(box, "--out", root / "unreachable", "--coordinator", f"127.0.0.1:{dead_port}",
                            "--num-processes", 2, "--process-id", 1, "--connect-timeout", 3, **pipes),
-        "id_high": cli(box, "--out", root / "x", "--coordinator", "127.0.0.1:1", "--num-processes", 2,
-                       "--process-id", 2, **pipes),
-        "id_negative": cli(box, "--out", root / "x", "--coordinator", "127.0.0.1:1", "--num-processes", 2,
-                           "--process-id", -1, **pipes),
-        "no_out": cli(box, "--coordinator", "127.0.0.1:1", "--num-processes", 2, "--process-id", 0, **pipes),
-        "other_sweep_resume": cli(box, "--resume", victim, sweep=box["other"], **pipes),
-        "gpu": cli(box, "--out", root / "gpu", "--device", "gpu", **pipes),
     }
     mismatched = multi(box, 2, "--out", victim, "--force", sweeps=[box["sweep"], box["other"]])
-    res = {k: (p.wait(timeout=120), p.stderr.read()) for k, p in running.items()}
+    quick = {
+        "id_high": ("--out", root / "x", "--coordinator", "127.0.0.1:1", "--num-processes", 2, "--process-id", 2),
+        "id_negative": ("--out", root / "x", "--coordinator", "127.0.0.1:1", "--num-processes", 2,
+                        "--process-id", -1),
+        "no_out": ("--coordinator", "127.0.0.1:1", "--num-processes", 2, "--process-id", 0),
+        "other_sweep_resume": ("--resume", victim),
+        "gpu": ("--out", root / "gpu", "--device", "gpu"),
+    }
+    res = {}
+    for key, args in quick.items():
+        sweep = box["other"] if key == "other_sweep_resume" else box["sweep"]
+        rc = main([str(sweep), "--no-recording", "--no-report", "--quiet", *map(str, args)])
+        res[key] = (rc, capsys.readouterr().err)
+    res.update({k: (p.wait(timeout=120), p.stderr.read()) for k, p in running.items()})
     (rc0, err0), (rc1, err1) = finish(mismatched)
 
     for key, (rc, err) in res.items():
