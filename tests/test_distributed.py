@@ -23,7 +23,7 @@ import pytest
 
 from jaxik.runs import _distributed as dist
 
-pytestmark = pytest.mark.subprocess
+pytestmark = pytest.mark.e2e
 
 ROOT = Path(__file__).resolve().parent.parent
 CLI = ROOT / "run_sweep.py"

@@ -270,3 +270,27 @@ def test_size_is_refused_before_the_folder_exists(tmp_path, sweep_file, cli, mon
     assert not (tmp_path / "big").exists()
     res = jaxik.run_sweep(sweep_file, tmp_path / "fits", max_rows=12, **QUICK)  # just inside the limit
     assert len(res.runs) == 12
+
+
+def test_resume_dir_alone_completes_a_moved_folder_from_its_own_sweep(reference, tmp_path, cli, monkeypatch,
+                                                                      capsys):
+    # A folder written with an override (--trajectories), moved away from its sweep file:
+    # --resume DIR alone reads DIR/sweep.toml and the overrides meta.json recorded.
+    first = tmp_path / "first"
+    res = jaxik.run_sweep(jaxik.load_sweep(reference[0] / "sweep.toml", {"trajectories": 3}), first, **QUICK)
+    assert len(res.runs) == 9
+    whole = (first / "runs.parquet").read_bytes()
+    moved = tmp_path / "elsewhere" / "moved"
+    moved.parent.mkdir()
+    shutil.move(first, moved)
+    (moved / "runs.parquet").unlink()
+    (moved / "parts" / PART0).unlink()  # an interrupted run: one part missing
+    rc, err = _main(cli, monkeypatch, capsys, "--resume", moved)
+    assert rc == 0, err
+    assert (moved / "runs.parquet").read_bytes() == whole
+    # A different sweep file beside it is refused, naming both files and the key that differs.
+    other = tmp_path / "other.toml"
+    other.write_text(SWEEP.replace("seed = 3", "seed = 4"))
+    rc, err = _main(cli, monkeypatch, capsys, other, "--resume", moved)
+    assert rc == 2 and err.count("\n") == 1
+    assert f"{moved / 'sweep.toml'} is not {other}" in err and "seed differs: 3 in the folder, 4 here" in err

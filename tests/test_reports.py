@@ -168,7 +168,7 @@ def check_table(md: str, runs: pd.DataFrame):
 
 
 # ---------------------------------------------------------------- tests
-@pytest.mark.subprocess
+@pytest.mark.e2e
 def test_cli_report_numbers_equal_the_parquet(sweep_dir, runs):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     res = subprocess.run([sys.executable, "-m", "reports", str(sweep_dir)], cwd=ROOT, env=env,
@@ -288,7 +288,7 @@ def test_newcombe_matches_the_published_example():
     assert lo == pytest.approx(0.0524, abs=1e-4) and hi == pytest.approx(0.3339, abs=1e-4)
 
 
-@pytest.mark.subprocess
+@pytest.mark.e2e
 def test_bad_input_exits_2_with_a_clear_message(runs, tmp_path, capsys):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
     res = subprocess.run([sys.executable, "-m", "reports", str(tmp_path)], cwd=ROOT, env=env,
