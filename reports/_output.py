@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from jaxik.outputs._recording import RECORDING, start_scenario
+from jaxik.outputs import RECORDING, start_scenario
 
 from ._build import build_report
 
