@@ -23,7 +23,7 @@ def main(argv=None) -> int:
     if argv[:1] == ["inspect"]:  # python run_sweep.py inspect DIR --trajectory I --setting S
         from jaxik.inspect import main as inspect_main
 
-        return inspect_main(argv[1:])
+        return inspect_main(argv[1:], prog="run_sweep.py inspect", name="run_sweep.py")
     from jaxik.runs import _cli as C
 
     args = C.parser(str(DEFAULT_SWEEP)).parse_args(argv)
@@ -34,13 +34,16 @@ def main(argv=None) -> int:
     # User errors: one line naming the file, key or flag and the value, exit 2. Any other
     # exception is a bug and keeps its traceback.
     user_errors = (jaxik.RunError, jaxik.SweepError, dist.DistributedError, ValueError)
+    shown, warnings.showwarning = warnings.showwarning, C.show_warning  # jaxik's warnings: one line each
     try:  # everything is checked before JAX starts or anything is compiled
         C.check_cli_args(args)
         sweep = C.cli_sweep(args, str(DEFAULT_SWEEP))
         out = Path(args.resume or args.out) if (args.resume or args.out) else C.default_out(sweep)
         if not (args.distributed or args.coordinator):  # several processes: process 0 checks after the handshake
             out = C.preflight(sweep, out, resume=bool(args.resume), force=args.force, max_rows=args.max_rows)
+        C.check_xla_flags(os.environ.get("XLA_FLAGS", ""), os.environ.get("JAXIK_CACHE"))
     except user_errors as e:
+        warnings.showwarning = shown
         return fail(e)
     C.use_compile_cache(os.environ.get("JAXIK_CACHE"))
     C.use_fast_compile(sweep)
@@ -48,6 +51,7 @@ def main(argv=None) -> int:
         group = dist.start(args.coordinator, args.num_processes, args.process_id, args.distributed,
                            args.connect_timeout, device=args.device)
     except dist.DistributedError as e:
+        warnings.showwarning = shown
         return fail(e)
     bar = None if args.quiet else C.progress_bar(sweep, group)
 
@@ -58,7 +62,6 @@ def main(argv=None) -> int:
 
     skip = {"report": args.no_report, "recording": args.no_recording}
     outputs = [o for o in reports.OUTPUTS if not skip[o.name]]
-    shown, warnings.showwarning = warnings.showwarning, C.show_warning
     try:
         res = jaxik.run_sweep(sweep, out, resume=bool(args.resume), force=args.force, outputs=outputs,
                               progress=bar, group=group, max_rows=args.max_rows, stage=stage)

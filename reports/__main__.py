@@ -37,6 +37,8 @@ def main(argv=None) -> int:
         print(f"error: {where}", file=sys.stderr)
         return 2
 
+    from jaxik.core._text import terminal_text
+
     from ._build import build_report
     from ._load import ReportError
 
@@ -45,10 +47,14 @@ def main(argv=None) -> int:
     except ReportError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    if not args.quiet:
+    except OSError as exc:  # a full disk while writing: the file and why, in one line
+        print(f"error: {exc.filename or args.dir}: cannot be written ({exc.strerror or exc}); the report is "
+              "incomplete: free space and run it again", file=sys.stderr)
+        return 2
+    if not args.quiet:  # user text reaches the terminal inert (the findings are escaped Markdown already)
         print(out["findings_md"])
         for note in out["notes"]:
-            print(f"note: {note}")
+            print(f"note: {terminal_text(note)}")
         print(f"wrote {out['html']}\nwrote {out['md']} (+ {len(out['figures'])} figures in "
               f"{out['md'].parent / 'figures'})")
     return 0

@@ -7,6 +7,9 @@ import time
 
 import pandas as pd
 
+from jaxik.core._text import md_text
+from jaxik.runs import _folder
+
 from . import _compare, _figures, _paper
 from ._analysis import (
     DEFAULT_ROBUST_LEVEL,
@@ -96,16 +99,17 @@ def motion_table(summ: pd.DataFrame) -> tuple[list[str], list[list[str]]] | None
 
 def findings_markdown(found: list[Finding]) -> str:
     """The findings as a Markdown document (also logged into the Rerun recording)."""
+    e = md_text  # the findings quote labels and family names: plain text, escaped
     lines = ["# Findings", ""]
     fams = list(dict.fromkeys(f.family for f in found if f.family is not None))
     general = [f for f in found if f.family is None and f.topic != "paper"]
-    lines += [f"- {f.text}" for f in general]
+    lines += [f"- {e(f.text)}" for f in general]
     for fam in fams:
-        lines += ["", f"## {fam}", ""] if len(fams) > 1 else []
-        lines += [f"- {f.text}" for f in found if f.family == fam]
+        lines += ["", f"## {e(fam)}", ""] if len(fams) > 1 else []
+        lines += [f"- {e(f.text)}" for f in found if f.family == fam]
     paper = [f for f in found if f.topic == "paper"]
     if paper:
-        lines += ["", "## The seed's scenario", ""] + [f"- {f.text}" for f in paper]
+        lines += ["", "## The seed's scenario", ""] + [f"- {e(f.text)}" for f in paper]
     return "\n".join(lines) + "\n"
 
 
@@ -144,6 +148,10 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
         raise ValueError(f"robust_level must lie in [0, 1], got {robust_level!r}")
     src = runs_path(run_dir)
     out_dir = src.parent
+    try:  # never through a link: checked before anything is computed or removed
+        _folder.check_no_links(out_dir, files=("report.md", "report.html"), folders=(FIG_DIR,))
+    except _folder.FolderError as exc:
+        raise ReportError(str(exc)) from None
     if runs is None:
         runs = load_runs(run_dir)
     else:
@@ -308,17 +316,17 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
     fig_dir = out_dir / FIG_DIR
     fig_dir.mkdir(exist_ok=True)
     fig_paths = []
-    for f in figs:
+    for f in figs:  # jaxik.runs._folder.write_file: never through a link, an OSError names the file
         p = fig_dir / f"{f.name}{FIG_SUFFIX}"
-        p.write_bytes(f.png)
+        _folder.write_file(p, f.png)
         fig_paths.append(p)
     written = {p.name for p in fig_paths}
-    for p in fig_dir.iterdir():  # no stale figure of an earlier build stays
-        if p.is_file() and p.name not in written:
+    for p in fig_dir.iterdir():  # no stale figure of an earlier build stays (a link is never followed)
+        if p.is_file() and not p.is_symlink() and p.name not in written:
             p.unlink()
     md_path, html_path = out_dir / "report.md", out_dir / "report.html"
-    md_path.write_text(to_markdown(doc, FIG_DIR), encoding="utf-8")
-    html_path.write_text(to_html(doc, title), encoding="utf-8")
+    _folder.write_file(md_path, to_markdown(doc, FIG_DIR))
+    _folder.write_file(html_path, to_html(doc, title))
     lap("write_s")
     return {
         "html": html_path, "md": md_path, "figures": fig_paths, "summary": summ,

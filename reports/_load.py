@@ -9,12 +9,15 @@ can be reported on.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 
 import jaxik
+from jaxik.runs._folder import FINGERPRINT_KEY
 from jaxik.stats import RATES, REALS
 from jaxik.table import INDICATORS, JOINTS6, JOINTS7, setting_columns
 
@@ -65,9 +68,51 @@ def load_runs(run_dir) -> pd.DataFrame:
         raise ReportError(f"{path}: no runs table here (expected the runs.parquet written by run_sweep.py)")
     try:
         runs = pd.read_parquet(path)
+        recorded = (pq.read_schema(path).metadata or {}).get(FINGERPRINT_KEY)
     except Exception as exc:  # noqa: BLE001 - pyarrow raises many types for a bad file
         raise ReportError(f"{path}: cannot be read as a parquet table ({type(exc).__name__}: {exc})") from None
-    return check_runs(runs, str(path))
+    runs = check_runs(runs, str(path))
+    check_folder(runs, path, recorded.decode("ascii", "replace") if recorded else None)
+    return runs
+
+
+def check_folder(runs: pd.DataFrame, path: Path, fingerprint: str | None = None) -> None:
+    """That the runs table ``path`` belongs to its folder's ``meta.json`` (a sweep folder's;
+    a folder without one is not checked): the same sweep fingerprint (``runs.parquet``
+    records it in its schema metadata), and the rows, families and seed ``meta.json``
+    records. A table copied in from another sweep would make the report disagree with
+    ``meta.json`` and ``summary.csv``: refused (:class:`ReportError`)."""
+    meta_path = path.parent / "meta.json"
+    if not meta_path.exists():
+        return
+    if not meta_path.is_file():  # a FIFO would block the read
+        raise ReportError(f"{meta_path}: not a regular file; the runs table is checked against it")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) else f"not valid JSON ({str(exc).splitlines()[0]})"
+        raise ReportError(f"{meta_path}: cannot be read: {why}; the runs table is checked against it") from None
+    if not isinstance(meta, dict):
+        raise ReportError(f"{meta_path}: not a JSON object; the runs table is checked against it")
+    theirs = meta.get("fingerprint")
+    if fingerprint is not None and isinstance(theirs, str) and fingerprint != theirs:
+        raise ReportError(f"{path}: written by another sweep (fingerprint {fingerprint}) than the one {meta_path} "
+                          f"records ({theirs}); the report would disagree with the folder")
+    count = lambda k: meta.get(k) if isinstance(meta.get(k), int) and not isinstance(meta.get(k), bool) else None  # noqa: E731
+    fams = meta.get("families")
+    rows = count("rows")
+    if rows is None and count("trajectories") is not None and count("settings") is not None and isinstance(fams, list):
+        rows = count("trajectories") * count("settings") * len(fams)
+    if rows is not None and rows != len(runs):
+        raise ReportError(f"{path}: {len(runs):,} rows, but {meta_path} records {rows:,}; the table belongs to "
+                          "another run (or was changed after it)")
+    if isinstance(fams, list) and "family" in runs and set(runs["family"]) != {str(f) for f in fams}:
+        raise ReportError(f"{path}: families {sorted(set(runs['family']))}, but {meta_path} records {fams}; the table "
+                          "belongs to another run")
+    seed = count("seed")
+    if seed is not None and "seed" in runs and not (pd.to_numeric(runs["seed"], errors="coerce") == seed).all():
+        raise ReportError(f"{path}: its seed column is not the seed {seed} that {meta_path} records; the table "
+                          "belongs to another run")
 
 
 def solver_methods() -> tuple[str, ...]:

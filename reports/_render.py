@@ -1,10 +1,17 @@
 """One document model, two renderings: Markdown (figures as linked PNG files) and a
-self-contained HTML page (the same PNGs embedded as base64 data URIs)."""
+self-contained HTML page (the same PNGs embedded as base64 data URIs).
+
+The blocks hold plain text, whatever it quotes (labels, family and folder names come
+from the user or from any runs table): each rendering escapes every text for its format,
+HTML with :func:`html.escape`, Markdown with :func:`jaxik.core._text.md_text` (no raw HTML,
+code span, link or image can form, and a line stays one line)."""
 
 from __future__ import annotations
 
 import base64
 import html
+
+from jaxik.core._text import md_cell, md_text
 
 CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Roboto,sans-serif;max-width:1200px;margin:2em auto;
@@ -45,30 +52,29 @@ class Doc:
         self.blocks.append(("figs", list(figs)))
 
 
-def _md_cell(s) -> str:
-    return str(s).replace("|", "\\|").replace("\n", " ")
-
-
 def to_markdown(doc: Doc, fig_dir: str = "figures") -> str:
+    e = md_text
     out = []
     for b in doc.blocks:
         kind = b[0]
         if kind == "h":
-            out.append("#" * b[1] + " " + b[2])
+            out.append("#" * b[1] + " " + e(b[2]))
         elif kind == "p":
-            out.append(b[1])
+            out.append(e(b[1]))
         elif kind == "note":
-            out.append(f"> {b[1]}")
+            out.append(f"> {e(b[1])}")
         elif kind == "ul":
-            out.append("\n".join(f"- {t}" for t in b[1]))
+            out.append("\n".join(f"- {e(t)}" for t in b[1]))
         elif kind == "table":
             header, rows, _ = b[1], b[2], b[3]
-            lines = ["| " + " | ".join(_md_cell(h) for h in header) + " |",
+            lines = ["| " + " | ".join(md_cell(h) for h in header) + " |",
                      "|" + "|".join("---" for _ in header) + "|"]
-            lines += ["| " + " | ".join(_md_cell(c) for c in r) + " |" for r in rows]
+            lines += ["| " + " | ".join(md_cell(c) for c in r) + " |" for r in rows]
             out.append("\n".join(lines))
-        elif kind == "figs":
-            out.append("\n\n".join(f"![{f.title}]({fig_dir}/{f.name}.png)\n\n{f.title}. {f.caption}" for f in b[1]))
+        elif kind == "figs":  # a figure's alt text is link text: no bracket may close it early
+            alt = lambda t: e(t.replace("[", "(").replace("]", ")"))  # noqa: E731
+            out.append("\n\n".join(f"![{alt(f.title)}]({fig_dir}/{f.name}.png)\n\n{e(f.title)}. {e(f.caption)}"
+                                   for f in b[1]))
     return "\n\n".join(out) + "\n"
 
 

@@ -10,6 +10,7 @@ during its merge.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import importlib.util
 import json
@@ -270,3 +271,149 @@ def test_size_is_refused_before_the_folder_exists(tmp_path, sweep_file, cli, mon
     assert not (tmp_path / "big").exists()
     res = jaxik.run_sweep(sweep_file, tmp_path / "fits", max_rows=12, **QUICK)  # just inside the limit
     assert len(res.runs) == 12
+
+
+# ---------------------------------------------------------------- issue 17: links, full disks, next steps
+def tree(folder: Path) -> dict:
+    """Every entry under ``folder`` without following a link: a link by its target, a file by its bytes."""
+    out = {}
+    for root, dirs, files in os.walk(folder):
+        for n in dirs + files:
+            p = Path(root) / n
+            rel = str(p.relative_to(folder))
+            out[rel] = ("link", os.readlink(p)) if p.is_symlink() else \
+                ("dir",) if p.is_dir() else (hashlib.sha256(p.read_bytes()).hexdigest(), p.stat().st_mtime_ns)
+    return out
+
+
+@pytest.fixture
+def victim(tmp_path):
+    """A user's folder outside the run folder, which no planted link may let jaxik change."""
+    v = tmp_path / "victim"
+    v.mkdir()
+    (v / "precious.txt").write_text("the user's file\n")
+    (v / "seed_like-00000.parquet").write_bytes(b"the user's bytes")
+    return v
+
+
+def _plant(copy: Path, victim: Path, where: str) -> Path:
+    if where in ("figures", "parts"):  # a folder jaxik writes and clears
+        shutil.rmtree(copy / where, ignore_errors=True)
+        (copy / where).symlink_to(victim, target_is_directory=True)
+        return copy / where
+    link = copy / where
+    link.unlink(missing_ok=True)
+    link.symlink_to(victim / "precious.txt")
+    return link
+
+
+@pytest.mark.parametrize("where", ["figures", "parts", _folder.LOCK, "summary.csv", "parts/manifest/x.json"])
+@pytest.mark.parametrize("mode", ["force", "resume"])
+def test_a_planted_link_is_refused_before_anything_changes(copy, victim, where, mode):
+    link = _plant(copy, victim, where)
+    before, theirs = tree(copy), tree(victim)
+    with pytest.raises(_folder.FolderError) as e:
+        jaxik.run_sweep(copy / "sweep.toml", copy, **{mode: True}, **QUICK)
+    assert str(e.value).startswith(f"{link}: is a symbolic link") and "\n" not in str(e.value)
+    assert tree(copy) == before and tree(victim) == theirs  # a refused --force changes nothing
+
+
+def test_a_folder_holding_only_a_lock_link_is_not_empty(tmp_path, sweep_file, victim, cli, monkeypatch, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / _folder.LOCK).symlink_to(victim / "precious.txt")
+    rc, err = _main(cli, monkeypatch, capsys, sweep_file, "--out", out)
+    assert rc == 2 and err.count("\n") == 1 and f"{out / _folder.LOCK}: is a symbolic link" in err
+    assert (victim / "precious.txt").read_text() == "the user's file\n" and sorted(os.listdir(out)) == [_folder.LOCK]
+    with pytest.raises(_folder.FolderError, match="is a symbolic link"):  # never opened through, even unchecked
+        with _folder.lock_folder(out):
+            pass
+    with pytest.raises(_folder.FolderError, match="is a symbolic link"):
+        _folder.write_file(out / _folder.LOCK, "x")
+    assert (victim / "precious.txt").read_text() == "the user's file\n"
+
+
+def test_a_folder_with_only_the_marker_and_lock_says_start_it_again(tmp_path, sweep_file, cli, monkeypatch, capsys):
+    out = tmp_path / "died"  # what a run leaves when it dies right after claiming its folder
+    with _folder.lock_folder(out):
+        _folder.write_marker(out)
+    rc, err = _main(cli, monkeypatch, capsys, sweep_file, "--out", out)
+    assert rc == 2 and "pass --force to start this jaxik run again" in err and "--resume" not in err, err
+    rc, err = _main(cli, monkeypatch, capsys, "--resume", out)  # without the sweep file: the folder's own
+    assert rc == 2 and f"start it again with --out {out} --force" in err, err
+    rc, err = _main(cli, monkeypatch, capsys, sweep_file, "--resume", out)
+    assert rc == 2 and f"start it again with --out {out} --force" in err, err
+    rc, err = _main(cli, monkeypatch, capsys, sweep_file, "--out", out, "--force")  # the advice works
+    assert rc == 0, err
+
+
+def test_the_default_folder_through_a_link_into_sys_names_no_flag(tmp_path, sweep_file, cli, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs").symlink_to("/sys", target_is_directory=True)
+    rc, err = _main(cli, monkeypatch, capsys, sweep_file)
+    assert rc == 2 and err.count("\n") == 1 and "inside /sys" in err and "the default output folder" in err
+    assert "--out" not in err, err
+
+
+def _no_space(*args, **kwargs):
+    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+
+def test_a_full_disk_at_the_lock_is_one_line_and_resume_completes(reference, copy, monkeypatch):
+    (copy / "runs.parquet").unlink()
+    monkeypatch.setattr(os, "pwrite", _no_space)
+    with pytest.raises(_folder.FolderError) as e:
+        jaxik.run_sweep(copy / "sweep.toml", copy, resume=True, **QUICK)
+    msg = str(e.value)
+    assert msg.startswith(f"{copy / _folder.LOCK}: cannot write the lock file (No space left on device)")
+    assert f"--resume {copy} completes the run" in msg and "\n" not in msg
+    monkeypatch.undo()
+    res = jaxik.run_sweep(copy / "sweep.toml", copy, resume=True, **QUICK)
+    assert res.stats["computed_chunks"] == 0 and (copy / "runs.parquet").read_bytes() == reference[1]
+
+
+class _Figures:
+    """An output writing one figure as the report does (jaxik.runs._folder.write_file)."""
+
+    name, files, stage = "figures", (), "figures/"
+
+    def start(self, products):
+        pass
+
+    def write(self, products):
+        (products.out / "figures").mkdir(exist_ok=True)
+        _folder.write_file(products.out / "figures" / "f.png", b"\x89PNG")
+        return {}
+
+
+def test_a_full_disk_while_writing_figures_is_one_line_and_resume_completes(reference, copy, monkeypatch):
+    (copy / "runs.parquet").unlink()
+    write_all = _folder._write_all
+    monkeypatch.setattr(_folder, "_write_all", lambda fd, raw, sync: _no_space() if raw == b"\x89PNG" else
+                        write_all(fd, raw, sync))
+    with pytest.raises(R.RunError) as e:
+        jaxik.run_sweep(copy / "sweep.toml", copy, resume=True, outputs=[_Figures()], paper=False)
+    msg = str(e.value)
+    assert msg.startswith(f"{copy / 'figures' / 'f.png'}: No space left on device") and "\n" not in msg
+    assert f"free space, then --resume {copy} completes the run" in msg
+    monkeypatch.undo()
+    res = jaxik.run_sweep(copy / "sweep.toml", copy, resume=True, outputs=[_Figures()], paper=False)
+    assert res.stats["computed_chunks"] == 0 and (copy / "runs.parquet").read_bytes() == reference[1]
+    assert (copy / "figures" / "f.png").read_bytes() == b"\x89PNG"
+
+
+def test_an_unknown_xla_flag_is_one_line_before_anything_starts(tmp_path, sweep_file, cli, monkeypatch, capsys):
+    monkeypatch.setenv("XLA_FLAGS", "--xla_jaxik_no_such_flag=1")
+    rc, err = _main(cli, monkeypatch, capsys, sweep_file, "--out", tmp_path / "x")
+    assert rc == 2 and err.count("\n") == 1 and err.startswith("run_sweep.py: error: XLA_FLAGS = "), err
+    assert "environment variable XLA_FLAGS" in err and not (tmp_path / "x").exists()
+
+
+def test_the_cli_tables_print_user_text_inert(copy):
+    from jaxik.runs import _cli
+
+    res = jaxik.run_sweep(copy / "sweep.toml", copy, resume=True, **QUICK)
+    res.summary["label"] = "evil\x1b]0;pwned\x07\nsecond line"  # a Sweep built without the parser's checks
+    text = _cli.summary_text(res)
+    assert "\x1b" not in text and "\x07" not in text and "evil\\x1b]0;pwned\\x07\\nsecond line" in text
+    assert sum("second line" in line for line in text.splitlines()) == 2 * len(res.summary)  # one line per row

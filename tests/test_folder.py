@@ -496,3 +496,32 @@ def test_ids_just_inside_uint32_are_their_own_paths():
     paths = jaxik.paths.sample_family("seed_like", 2**32 - 1, [2**32 - 1, 0])  # the largest seed and id
     first = np.asarray(jax.tree.leaves(paths)[0])
     assert first.shape[0] == 2 and not np.array_equal(first[0], first[1])
+
+
+# ---------------------------------------------------------------- issue 17: links and the file inspect writes
+def test_check_no_links_finds_a_link_at_any_name_a_run_writes(tmp_path):
+    out = tmp_path / "run"
+    (out / "parts" / "manifest").mkdir(parents=True)
+    (out / "notes.txt").write_text("x")
+    fo.check_no_links(out)
+    (out / "notes.txt.link").symlink_to(out / "notes.txt")  # a name no run writes: left alone
+    fo.check_no_links(out)
+    for rel in ("meta.json", "parts/manifest/a.json", "figures"):
+        (out / rel).symlink_to(tmp_path)
+        with pytest.raises(fo.FolderError, match=f"^{out / rel}: is a symbolic link .to {tmp_path}.; jaxik never"):
+            fo.check_no_links(out)
+        (out / rel).unlink()
+    assert not fo.is_resumable(out)
+    (out / "meta.json").write_text("{}")
+    assert fo.is_resumable(out)
+
+
+def test_check_out_file(tmp_path):
+    assert fo.check_out_file(tmp_path / "a" / "b.rrd") == tmp_path / "a" / "b.rrd"
+    (tmp_path / "link.rrd").symlink_to(tmp_path / "elsewhere.rrd")
+    (tmp_path / "file").write_text("x")
+    for path, why in [(tmp_path, "is a folder"), ("/proc/x.rrd", "inside /proc"), ("/sys/x/y.rrd", "inside /sys"),
+                      (tmp_path / ("x" * 256), "more than the"), (tmp_path / "link.rrd", "is a symbolic link"),
+                      (tmp_path / "file" / "x.rrd", "exists and is not a folder"), ("", "non-empty")]:
+        with pytest.raises(fo.FolderError, match=why):
+            fo.check_out_file(path)

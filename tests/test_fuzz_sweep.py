@@ -255,8 +255,9 @@ def check_outcome(parse):
     assert out.parent == _ROOT and out.name.startswith(sw.name) and "/" not in sw.name
     try:
         assert R.preflight(sw, out, max_rows=10**6) == out
-    except FolderError as e:  # too large: refused in one line, like a bad file
-        assert "\n" not in str(e) and str(e).startswith("the run is too large for --max-rows 1,000,000"), str(e)
+    except FolderError as e:  # too large (rows, or a solver's grid): refused in one line, like a bad file
+        assert "\n" not in str(e) and (str(e).startswith("the run is too large for --max-rows 1,000,000")
+                                       or "a solver's grid of" in str(e)), str(e)
     assert not out.exists()
     return sw
 
@@ -365,6 +366,16 @@ def test_accepted_sweeps_hold_only_valid_values(doc):
     "tool_speed = 1e39\n",
     "[grid]\nq7_dot = [0.1, 1e39]\n",
     "[family]\nname = 'seed_like'\norientation = {angle = [0.1, 1e39]}\n",
+    # issue 17: labels are printed in the CLI's tables and the reports: no control characters
+    "[[group]]\nlabel = \"title\\u001b]0;pwned\\u0007\"\n",
+    "[[group]]\nlabel = \"two\\nlines\"\n",
+    "[[group]]\nlabel = \"tab\\there\"\n",
+    # a dt that rounds away in the sweep's dtype (every row "clean" with NaN metrics)
+    "dt = 1e-300\nsteps = 5\n",
+    "dt = 1e-40\nsteps = 5\n",
+    "dt = 1e-320\nsteps = 5\ndtype = 'float64'\n",
+    "dt = 1e38\nsteps = 3001\n",
+    "steps = 33_554_433\n",
 ])
 def test_invalid_inputs_are_refused(src):
     with pytest.raises(SweepError) as e:
@@ -402,3 +413,55 @@ def test_invalid_inputs_are_refused(src):
 ])
 def test_found_cases_parse_or_are_refused_in_one_line(src):
     check_outcome(lambda: jaxik.parse_sweep(src, "fuzz.toml"))
+
+
+def test_a_sweep_file_that_is_no_file_says_what_it_is(tmp_path):
+    fifo = tmp_path / "pipe.toml"
+    os.mkfifo(fifo)
+    for path, what in ((fifo, "a named pipe (FIFO)"), ("/dev/zero", "a character device"), (tmp_path, "a directory")):
+        with pytest.raises(SweepError, match=re.escape(f"{path}: is {what}, not a sweep file")):
+            jaxik.load_sweep(path)
+    with pytest.raises(SweepError, match="no such sweep file"):
+        jaxik.load_sweep(tmp_path / "missing.toml")
+
+
+ORACLE = """
+trajectories = 2
+dt = 0.02
+steps = 50
+[[group]]
+label = "fixed"
+method = "fixed"
+[[group]]
+label = "oracle"
+method = "oracle"
+q7_dot = {q7_dot}
+"""
+
+
+def test_the_plan_counts_the_oracles_grid(tmp_path):
+    from jaxik.runs import _size
+
+    # 2·q7_max / (q7_dot·dt) = 3e6 cells per step: ~1 min of work for 2 × 50 steps, warned before computing.
+    fine = jaxik.parse_sweep(ORACLE.format(q7_dot=1e-4), "fine.toml")
+    with pytest.warns(_size.SizeWarning, match=r"fine\.toml: the oracle settings' grid of 3,000,\d+ cells per step"):
+        R.preflight(fine, tmp_path / "never")
+    assert not (tmp_path / "never").exists()
+    with pytest.warns(_size.SizeWarning):
+        est = _size.check_plan(fine, memory=2**40)
+    assert est.grid_cells > 3e6 and est.grid_seconds > 30 and "solver's grid of 3,000," in est.describe()
+    # Its memory counts too: refused as any other size, before the folder exists.
+    finer = jaxik.parse_sweep(ORACLE.format(q7_dot=1e-6), "finer.toml")
+    with pytest.raises(_size.SizeError, match="too large for this machine"):
+        _size.check_plan(finer, memory=8 * 2**30)
+    with pytest.raises(_size.SizeError, match="cell indices are int32"):
+        _size.check_plan(jaxik.parse_sweep(ORACLE.format(q7_dot=1e-12), "finest.toml"), max_rows=10)
+    # The default grid, and every shipped sweep (methods.toml's oracle included), pass without a warning.
+    coarse = jaxik.parse_sweep(ORACLE.format(q7_dot=0.3), "coarse.toml")
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert _size.check_plan(coarse).grid_seconds < 1
+        for f in sorted((Path(__file__).resolve().parents[1] / "sweeps").glob("*.toml")):
+            _size.check_plan(jaxik.load_sweep(f), memory=2**40)

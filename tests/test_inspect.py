@@ -3,7 +3,10 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 from collections import defaultdict
+from types import SimpleNamespace
 
 import jax
 import numpy as np
@@ -129,3 +132,57 @@ def test_simulate_steps_equals_the_cut_trajectory():
     assert float(full.metrics.stop_time) > float(a.metrics.stop_time)  # the cut is not a no-op
     with pytest.raises(ValueError, match="steps must be an integer in \\[1, 120\\]"):
         jaxik.simulate(traj, st, steps=121)
+
+
+# ---------------------------------------------------------------- issue 17: one-line errors, checked first
+def _copy(folder, tmp_path):
+    d = tmp_path / "run"
+    shutil.copytree(folder, d)
+    return d
+
+
+@pytest.mark.parametrize("damage, why", [
+    (lambda d: (d / "meta.json").write_text("{not json"), "meta.json: cannot be read: not valid JSON"),
+    (lambda d: (d / "meta.json").write_text("[1]"), "meta.json: not a JSON object"),
+    (lambda d: os.truncate(d / "runs.parquet", 100), "runs.parquet: cannot be read as a parquet table"),
+])
+def test_inspect_refuses_a_damaged_folder_in_one_line(folder, tmp_path, capsys, damage, why):
+    d = _copy(folder, tmp_path)
+    damage(d)
+    assert _inspect.main([str(d), "--trajectory", "0", "--setting", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("python -m jaxik.inspect: error: ") and why in err, err
+
+
+def test_inspect_checks_its_out_before_the_replay(folder, tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(_inspect, "replay_entries", lambda *a, **k: pytest.fail("replayed before --out was checked"))
+    for out, why in ((tmp_path, "is a folder"), ("/proc/row.rrd", "inside /proc"),
+                     (tmp_path / ("x" * 300 + ".rrd"), "bytes, more than the")):
+        assert _inspect.main([str(folder), "--trajectory", "0", "--setting", "0", "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and why in err, err
+    d = _copy(folder, tmp_path / "c")
+    (tmp_path / "elsewhere").mkdir()
+    shutil.rmtree(d / "inspect", ignore_errors=True)  # an earlier test's recordings
+    (d / "inspect").symlink_to(tmp_path / "elsewhere", target_is_directory=True)  # the default --out's folder
+    assert _inspect.main([str(d), "--trajectory", "0", "--setting", "0"]) == 2
+    assert f"{d / 'inspect'}: is a symbolic link" in capsys.readouterr().err
+    assert not any((tmp_path / "elsewhere").iterdir())
+
+
+def test_inspect_through_run_sweep_uses_its_error_style(tmp_path, capsys):
+    import run_sweep
+
+    assert run_sweep.main(["inspect", str(tmp_path), "--trajectory", "0", "--setting", "0"]) == 2
+    assert capsys.readouterr().err.startswith("run_sweep.py: error: ")
+    with pytest.raises(SystemExit) as e:
+        run_sweep.main(["inspect", str(tmp_path)])
+    assert e.value.code == 2
+    assert "run_sweep.py: error: the following arguments are required: --trajectory" in capsys.readouterr().err
+
+
+def test_inspect_escapes_user_strings_in_its_markdown():
+    sweep = SimpleNamespace(name="a`b", seed=0, dtype="float32", steps=3, dt=0.1)
+    row = pd.Series({"completed": True, "stop_reason": "<script>"})
+    md = _inspect._summary_md("<img src=x onerror=alert(1)> [x](javascript:y)", "/tmp/d", sweep, row, {}, {})
+    assert "<img" not in md and "<script>" not in md and "[x\\](javascript" in md and "a\\`b" in md

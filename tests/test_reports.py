@@ -4,6 +4,7 @@ runs.parquet with pandas (and a Wilson interval written out independently)."""
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -369,3 +370,71 @@ def test_each_heatmap_names_its_level(sweep_dir, tmp_path):
     md = reports.build_report(tmp_path, simulate_paper=False)["md"].read_text()
     assert "Clean completion over J_th × q̇7*" in md and "Each cell: clean completion rate," in md
     assert "Each cell:  rate" not in md and "![ over" not in md
+
+
+# ---------------------------------------------------------------- issue 17: links, foreign tables, escaping
+def test_python_m_reports_never_writes_or_deletes_through_a_figures_link(sweep_dir, tmp_path, capsys):
+    d = tmp_path / "run"
+    d.mkdir()
+    shutil.copy(sweep_dir / "runs.parquet", d / "runs.parquet")
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "holiday.png").write_bytes(b"the user's photo")
+    (d / "figures").symlink_to(mine, target_is_directory=True)
+    assert cli_main([str(d), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{d / 'figures'}: is a symbolic link" in err
+    assert sorted(os.listdir(mine)) == ["holiday.png"] and not (d / "report.md").exists()
+    (d / "figures").unlink()
+    (d / "figures").mkdir()
+    (d / "figures" / "old.png").symlink_to(mine / "holiday.png")  # a link among the figures, too
+    assert cli_main([str(d), "-q"]) == 2 and "old.png: is a symbolic link" in capsys.readouterr().err
+    assert (mine / "holiday.png").read_bytes() == b"the user's photo"
+
+
+def test_a_runs_table_of_another_run_is_refused(sweep_dir, runs, tmp_path, capsys):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from jaxik.runs._folder import FINGERPRINT_KEY
+
+    n = len(runs)
+    for name, meta, why in [
+        ("rows", {"fingerprint": "aaaa", "rows": n + 1}, f"{n} rows, but"),
+        ("planned", {"trajectories": 3, "settings": 5, "families": ["planar"]}, "records 15"),
+        ("families", {"rows": n, "families": ["seed_like"]}, "families ['planar'], but"),
+        ("fingerprint", {"fingerprint": "0123456789abcdef", "rows": n}, "written by another sweep (fingerprint aaaa"),
+        ("corrupt", "{not json", "meta.json: cannot be read: not valid JSON"),
+    ]:
+        d = tmp_path / name
+        d.mkdir()
+        table = pa.Table.from_pandas(runs, preserve_index=False)
+        pq.write_table(table.replace_schema_metadata({**table.schema.metadata, FINGERPRINT_KEY: b"aaaa"}),
+                       d / "runs.parquet")
+        (d / "meta.json").write_text(meta if isinstance(meta, str) else json.dumps(meta))
+        assert cli_main([str(d), "-q"]) == 2, name
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and why in err, (name, err)
+        assert not (d / "report.md").exists()
+
+
+def test_user_strings_are_escaped_in_report_md_and_html(runs, tmp_path):
+    from reports._render import Doc, to_html, to_markdown
+
+    evil = "<img src=x onerror=alert(1)> & `code` [link](javascript:alert(1)) | cell"
+    doc = Doc()
+    doc.h(2, evil)
+    doc.p(evil)
+    doc.note(evil)
+    doc.ul([evil])
+    doc.table(["h", evil], [[evil, "x"]])
+    md, html = to_markdown(doc), to_html(doc, evil)
+    assert "<img" not in md and "<img" not in html and "](javascript" not in md.replace("\\](", "")
+    assert md.count("&lt;img src=x onerror=alert(1)&gt; &amp; \\`code\\` [link\\](javascript") == 6
+    assert "\\| cell" in md
+    # Through a whole report: a family name of a table built elsewhere (the labels of a sweep are checked).
+    hostile = runs.assign(family="fam<script>alert(1)</script>")
+    hostile.to_parquet(tmp_path / "runs.parquet")
+    out = reports.build_report(tmp_path, simulate_paper=False)
+    for text in (out["md"].read_text(), out["html"].read_text(), out["findings_md"]):
+        assert "<script>" not in text and "fam&lt;script&gt;" in text

@@ -98,7 +98,7 @@ def test_trajectory_shapes_and_uniform_dt():
 @pytest.mark.parametrize("dt,shown", [(0.0, "0.0"), (-0.01, "-0.01")])
 def test_sample_with_bad_dt(dt, shown):
     path = jaxik.Path(jaxik.planar_path(0.9, [0.0, 0.4], 0.0, [0.5], [0.0]), jaxik.constant_orientation())
-    with raises("Trajectory.t", shown):
+    with raises("dt = ", shown):  # refused where it enters, by the run-level key's declaration
         jaxik.sample(path, 10, dt, 0.3)
 
 
@@ -280,3 +280,60 @@ def test_simulate_rejects_batched_parameters(traj, kw, name):
     must be refused with a ValueError naming it, not fail deep inside the scan."""
     with pytest.raises(ValueError, match=name):
         jaxik.simulate(traj, **kw)
+
+
+# ---------------------------------------------------------------- issue 17: silent wrong results
+@pytest.mark.parametrize("field,value,shown", [
+    ("arm", jaxik.GeneratorParams(), "GeneratorParams"),
+    ("gen", jaxik.ArmParams(), "ArmParams"),
+    ("drive", {"v7_max": 1.0}, "dict"),
+    ("metric", None, "NoneType"),
+])
+def test_settings_refuse_a_wrong_nested_type_at_construction(field, value, shown):
+    with pytest.raises(ValueError, match=rf"Settings\.{field} must be a jaxik\.\w+Params, got {shown}"):
+        jaxik.Settings(**{field: value})
+
+
+def test_simulate_says_what_it_expects_for_a_method_name(traj):
+    with pytest.raises(ValueError, match=r"settings must be a jaxik\.Settings .*got str 'relay'; for method 'relay' "
+                                         r"pass jaxik\.Settings\(method='relay'\)"):
+        jaxik.simulate(traj, "relay")
+
+
+@pytest.mark.parametrize("dt,dtype,why", [
+    (1e-300, "float32", "dt = 1e-300: rounds to 0.0 in float32"),
+    (1e-40, "float32", "below its smallest normal number"),
+    (1e300, "float32", "dt = 1e+300: beyond float32"),
+    (1e38, "float32", "the run's last time (steps - 1)·dt overflows float32"),
+    (True, "float32", "dt = True: must be a number"),
+])
+def test_a_dt_that_rounds_away_in_the_runs_dtype_is_refused_where_it_enters(dt, dtype, why):
+    for call in (lambda: jaxik.run_batch("seed_like", 2, steps=5, dt=dt, dtype=dtype),
+                 lambda: jaxik.sample_paths("seed_like", 0, [0], 5, dt, dtype=dtype),
+                 lambda: jaxik.sample(jaxik.paper_path_spec(), 5, dt, 0.3)):
+        with pytest.raises(ValueError, match=re.escape(why)):
+            call()
+
+
+def test_simulate_refuses_a_trajectory_whose_step_rounds_to_zero():
+    t, r, a, b = arrays()
+    tr = jaxik.Trajectory(t=np.arange(T) * 1e-300, r=r.astype(np.float32), a=a, b=b)  # float64 t, a float32 run
+    with pytest.raises(ValueError, match=r"traj\.t's step dt \(simulate computes in float32.*rounds to 0\.0"):
+        jaxik.simulate(tr)
+    with pytest.raises(ValueError, match=r"Trajectory\.t: a step dt = .* below the smallest normal float32"):
+        jaxik.Trajectory(t=np.arange(T, dtype=np.float32) * np.float32(1e-40), r=r, a=a, b=b)
+
+
+@pytest.mark.parametrize("devices,why", [([], "devices = []: must hold at least one JAX device"),
+                                         (["cpu"], "devices: 'cpu' is not a JAX device"),
+                                         (3, "devices = 3: must be a sequence of JAX devices")])
+def test_run_batch_refuses_bad_devices(devices, why):
+    with pytest.raises(ValueError, match=re.escape(why)):
+        jaxik.run_batch("seed_like", 2, steps=5, devices=devices)
+
+
+def test_load_sweep_names_an_unknown_override(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text("trajectories = 2\n")
+    with pytest.raises(jaxik.SweepError, match=r"unknown key 'overrides\.bogus'"):
+        jaxik.load_sweep(f, {"bogus": 1})

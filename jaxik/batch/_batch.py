@@ -22,7 +22,7 @@ from jaxik.core._params import Settings
 from jaxik.core._run_keys import RUN_SPECS, check_run_value, hold_seconds
 from jaxik.core._validate import resolve_dtype
 from jaxik.batch._table import metrics_columns, settings_columns, settings_frame
-from jaxik.engine._devices import use_host_devices
+from jaxik.engine._devices import check_devices, use_host_devices
 from jaxik.engine._kernel import DEFAULT_UNROLL, MethodGroup, pair_metrics, run_chunk
 from jaxik.paths._draw import check_time
 from jaxik.paths._families import resolve_family
@@ -125,6 +125,7 @@ def batch_metrics(paths, settings: Settings, steps: int, dt, unroll: int = DEFAU
                   hold: float | None = None):
     """Jitted metrics of explicit (path, setting) rows: both batched with leading axis B,
     one method. ``hold``: each row ends ``hold`` s after its path (None: every row runs ``steps``)."""
+    check_time(steps, dt, jnp.dtype(jnp.result_type(paths.orientation.a0)).name)  # dt as the paths' dtype holds it
     return pair_metrics(_registry.get(settings.method), paths, settings, int(steps), float(dt), int(unroll),
                         hold_seconds(hold))
 
@@ -224,11 +225,13 @@ def iter_batch(
     validate(n_paths, steps, dt, chunk_size, unroll)
     seed = check_run_value("seed", "seed", seed)
     hold = hold_seconds(hold)
+    dtype_name = resolve_dtype(dtype)
+    check_time(steps, dt, dtype_name)  # the kernel's dt: refused if it rounds to 0 or inf in the dtype
+    devices = check_devices(devices)
     if devices is None:
         use_host_devices()
     settings = Settings() if settings is None else settings
     groups = group_settings(settings)
-    dtype_name = resolve_dtype(dtype)
     plan = make_plan(int(n_paths), _total_settings(groups), int(chunk_size))
     scols = _settings_frame(settings)
     todo = range(plan.n_chunks) if chunks is None else chunks

@@ -34,6 +34,10 @@ A :class:`Method` is one registry entry. The contract:
   (whichever methods a chunk holds, so part files concatenate): text columns are
   strings (missing: null), the others floats of the run's dtype (a bool is 1.0 / 0.0).
 
+- ``grid`` (optional, a solver's): ``grid(table, dt) -> int``, the cells its grid holds
+  per step of one row of the (stacked) settings ``table`` of its group; the run's size
+  estimate counts them (:func:`jaxik.runs._size.check_plan`: the oracle's grid grows as
+  ``q7_max / (q7_dot·dt/refine)``).
 - ``stages`` (optional, a step's): its update split into :class:`Stages`, so that the
   batch kernel may skip work no row of a tile needs (the relay's J± probes).
 
@@ -88,6 +92,7 @@ class Method:
     columns: Callable[[dict], dict] | None = None
     text: tuple[str, ...] = ()
     stages: Stages | None = None
+    grid: Callable[[Any, float], int] | None = None
 
     def __post_init__(self):
         step = self.init is not None and self.update is not None

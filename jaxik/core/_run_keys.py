@@ -8,9 +8,10 @@ and of :func:`jaxik.run_batch`'s arguments (``n_paths`` is ``trajectories``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
-import math
+import numpy as np
 
 from jaxik.core._schema import Range, above, check_value, closed, param, specs
 
@@ -66,3 +67,34 @@ def check_run_value(name: str, key: str, value):
 def hold_seconds(hold) -> float:
     """The run-level ``hold`` checked; None is inf (every row runs all steps)."""
     return math.inf if hold is None else check_run_value("hold", "hold", hold)
+
+
+def check_dt_in_dtype(name: str, dt, dtype_name: str, steps: int | None = None) -> float:
+    """``dt`` as a run of dtype ``dtype_name`` computes with it (``ValueError`` naming ``name``).
+
+    The declarations check ``dt`` as a number (> 0); the kernel uses it rounded to the
+    run's dtype, where it must still be a normal positive number: ``1e-300`` is 0 in
+    float32 (every speed ``Δq/dt`` is then NaN or inf, and rows come back "clean" with
+    NaN metrics), a subnormal step loses its digits, and ``1e300`` is inf. With ``steps``
+    the run's times ``k·dt`` (k < steps) must be finite and distinct in that dtype too.
+    Returns ``dt`` rounded to the dtype (as a Python float).
+    """
+    info = np.finfo(dtype_name)
+    with np.errstate(over="ignore", under="ignore"):
+        d = float(np.asarray(dt, dtype_name))
+        last = None if steps is None else float(np.asarray(steps - 1, dtype_name) * np.asarray(d, dtype_name))
+    other = " or dtype = \"float64\"" if dtype_name == "float32" else ""
+    if not math.isfinite(d):
+        raise ValueError(f"{name} = {dt!r}: beyond {dtype_name} (it rounds to {d!r}); use a smaller dt{other}")
+    if not d >= float(info.tiny):
+        raise ValueError(f"{name} = {dt!r}: rounds to {d!r} in {dtype_name}, below its smallest normal number "
+                         f"{float(info.tiny):.4g}: every speed |dq|/dt would be inf or NaN; use a larger dt{other}")
+    if steps is not None:
+        if last is None or not math.isfinite(last):
+            raise ValueError(f"{name} = {dt!r} with steps = {steps}: the run's last time (steps - 1)·dt overflows "
+                             f"{dtype_name}; use a smaller dt or fewer steps")
+        exact = 2 ** (info.nmant + 1)  # the largest step index k whose k·dt are all distinct
+        if steps - 1 > exact:
+            raise ValueError(f"steps = {steps}: in {dtype_name} the times k·dt of steps beyond 2**{info.nmant + 1} "
+                             f"= {exact:,} are no longer distinct; use fewer steps{other}")
+    return d

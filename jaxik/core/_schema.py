@@ -32,6 +32,7 @@ bounds each) and ``method`` (a name of :mod:`jaxik.methods`).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -139,13 +140,18 @@ def specs(cls) -> list[Spec]:
 
 def nested(cls) -> list[tuple[str, type]]:
     """Fields of ``cls`` that are themselves declared dataclasses (e.g. ``Settings.arm``)."""
+    return list(_nested(cls))
+
+
+@functools.cache
+def _nested(cls) -> tuple[tuple[str, type], ...]:
     out = []
     for f in dataclasses.fields(cls):
         if SCHEMA not in f.metadata and f.default_factory is not dataclasses.MISSING:
             value = f.default_factory()
             if dataclasses.is_dataclass(value):
                 out.append((f.name, type(value)))
-    return out
+    return tuple(out)
 
 
 def leaves(cls, prefix=()) -> list[tuple[tuple[str, ...], Spec]]:
@@ -187,6 +193,11 @@ def check(obj, owner: str | None = None) -> None:
     owner = owner or type(obj).__name__
     if not any(is_user_value(v) for v in _user_leaves(obj)):
         return
+    for key, cls in _nested(type(obj)):  # Settings.arm must be an ArmParams, not another class
+        value = getattr(obj, key)
+        if not isinstance(value, cls):
+            raise ValueError(f"{owner}.{key} must be a jaxik.{cls.__name__}, got {type(value).__name__}"
+                             f"{'' if dataclasses.is_dataclass(value) else f' {value!r:.60}'}")
     for s in specs(type(obj)):
         if s.kind == "method":
             continue  # static; Settings resolves and checks it against the registry

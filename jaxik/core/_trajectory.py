@@ -51,7 +51,12 @@ class Trajectory:
                 raise ValueError(f"Trajectory.{name} must have shape {t.shape + (3,)}, got {x.shape}")
         dt = np.diff(t, axis=-1)
         if np.any(dt <= 0):
-            raise ValueError(f"Trajectory.t must increase strictly, got a step dt = {dt[dt <= 0].ravel()[0]!r}")
+            raise ValueError(f"Trajectory.t must increase strictly (in {t.dtype}), got a step dt = "
+                             f"{dt[dt <= 0].ravel()[0].item()!r}")
+        if t.dtype.kind == "f" and np.any(dt < np.finfo(t.dtype).tiny):
+            # A subnormal step: its digits are lost, and every speed |dq|/dt overflows.
+            raise ValueError(f"Trajectory.t: a step dt = {dt[dt < np.finfo(t.dtype).tiny].ravel()[0].item()!r} is "
+                             f"below the smallest normal {t.dtype} number {float(np.finfo(t.dtype).tiny):.4g}")
         d0 = dt[..., :1]
         if np.any(np.abs(dt - d0) > 1e-6 * np.maximum(np.abs(t).max(), 1.0) + 1e-9):
             raise ValueError("Trajectory.t must be uniformly spaced (one dt for the whole path)")

@@ -17,7 +17,9 @@ from jaxik.engine import _step
 from jaxik.core._program import Pose
 from jaxik.engine._metrics import Metrics
 from jaxik.core._params import ArmParams, DriveParams, GeneratorParams, MetricParams, Settings
+from jaxik.core._run_keys import check_dt_in_dtype
 from jaxik.core._trajectory import Trajectory
+from jaxik.core._validate import concrete
 
 
 class Run(NamedTuple):
@@ -155,6 +157,11 @@ def simulate(
     else:
         if settings is not None and arm is not None:
             raise ValueError("simulate: arm given twice (positionally and as arm=)")
+        if settings is not None and not isinstance(settings, ArmParams):
+            hint = (f"; for method {settings!r} pass jaxik.Settings(method={settings!r})"
+                    if isinstance(settings, str) else "")
+            raise ValueError(f"settings must be a jaxik.Settings (or, the older spelling simulate(traj, arm, gen, "
+                             f"drive, metric), a jaxik.ArmParams), got {type(settings).__name__} {settings!r:.60}{hint}")
         arm = settings if settings is not None else arm
         arm = ArmParams() if arm is None else arm
         gen = GeneratorParams() if gen is None else gen
@@ -173,6 +180,10 @@ def simulate(
         raise ValueError(f"q7_0 must be finite, got {q7_0!r}")
     r = jnp.asarray(traj.r)
     dtype = r.dtype if jnp.issubdtype(r.dtype, jnp.floating) else jnp.float32
+    t_host = concrete(traj.t)
+    if t_host is not None:  # the run computes in traj.r's dtype: its step must survive the rounding
+        check_dt_in_dtype(f"traj.t's step dt (simulate computes in {jnp.dtype(dtype).name}, the dtype of traj.r)",
+                          (t_host[1] - t_host[0]).item(), jnp.dtype(dtype).name, steps=t_host.shape[0])
     cast = lambda x: None if x is None else jnp.asarray(x, dtype)  # noqa: E731
     traj = Trajectory(t=cast(traj.t), r=cast(traj.r), a=cast(traj.a), b=cast(traj.b), s=cast(traj.s))
     method = _registry.get(settings.method)  # the one look-up: the step is handed the Method

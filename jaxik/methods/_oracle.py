@@ -11,6 +11,7 @@ from the grid's theorem, the oracle's own columns are :data:`ORACLE_COLUMNS`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -109,6 +110,17 @@ def _prepare(table: Settings, dt: float) -> dict:
     return {"half": half_width(np.asarray(table.gen.q7_dot), np.asarray(table.arm.q7_max), dt, refine)}
 
 
+def _grid_cells(table: Settings, dt: float) -> int:
+    """Cells per step of each row of a group (:func:`jaxik.methods._oracle_dp._init`'s grid:
+    every row of the group runs on the widest, in blocks, with the guard cells)."""
+    try:
+        with np.errstate(over="ignore"):
+            half = _prepare(table, dt)["half"]
+    except OverflowError:  # q7_max / h beyond any float: a grid no machine holds (the estimate refuses it)
+        return 2**62
+    return math.ceil((2 * half + 1) / DEFAULT_BLOCK) * DEFAULT_BLOCK + 2 * table.params.refine
+
+
 # What an oracle row holds in a metric it does not know, by the field's dtype kind.
 UNKNOWN = {"f": jnp.nan, "i": -1, "b": False}
 
@@ -189,4 +201,4 @@ ORACLE = Method(
     "The feasibility oracle: a min-max DP over the q7 grid (jaxik.methods._oracle); can any base motion "
     "follow the path cleanly, and at what least peak J (J_star)?",
     params=OracleParams, solve=_solve_rows, prepare=_prepare, update=_replay_update,
-    replay_init=_replay_init, metrics=ORACLE_COLUMNS, columns=_columns, text=("blocking",))
+    replay_init=_replay_init, metrics=ORACLE_COLUMNS, columns=_columns, text=("blocking",), grid=_grid_cells)

@@ -25,8 +25,11 @@ from pathlib import Path
 import jax
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 import pyarrow.parquet as pq
 
+from jaxik.core._text import md_cell, md_text
+from jaxik.runs import _folder
 from jaxik.runs._sweep import SweepError, load_sweep
 from jaxik.batch._table import metrics_columns
 from jaxik.core import _registry as _methods
@@ -52,11 +55,23 @@ class Inspection:
 
 
 def _load(folder: Path):
+    if not folder.is_dir():
+        raise InspectError(f"{folder}: no such folder")
     if not (folder / "sweep.toml").is_file():
         raise InspectError(f"{folder}: no sweep.toml, not a jaxik run folder")
     if not (folder / "runs.parquet").is_file():
         raise InspectError(f"{folder}: no runs.parquet (an unfinished run? complete it with --resume {folder})")
-    meta = json.loads((folder / "meta.json").read_text()) if (folder / "meta.json").is_file() else {}
+    meta = {}
+    if (folder / "meta.json").is_file():
+        try:
+            meta = json.loads((folder / "meta.json").read_text())
+        except (OSError, ValueError) as e:
+            why = e.strerror if isinstance(e, OSError) else f"not valid JSON ({str(e).splitlines()[0]})"
+            raise InspectError(f"{folder}/meta.json: cannot be read: {why}; the folder was damaged after the run") \
+                from None
+        if not isinstance(meta, dict):
+            raise InspectError(f"{folder}/meta.json: not a JSON object ({type(meta).__name__}); the folder was damaged "
+                               "after the run")
     over = {k: meta[k] for k in ("seed", "dtype", "trajectories") if k in meta}
     try:
         sweep = load_sweep(folder / "sweep.toml", over)
@@ -118,9 +133,14 @@ def inspect_row(folder, trajectory: int, setting: int, *, family: str | None = N
     for key, value, n in (("--trajectory", trajectory, sweep.trajectories), ("--setting", setting, len(sweep.settings))):
         if not isinstance(value, (int, np.integer)) or not 0 <= value < n:
             raise InspectError(f"{key} {value!r}: must be an integer in [0, {n})")
-    table = pq.read_table(folder / "runs.parquet",
-                          filters=[("family", "=", family), ("trajectory", "=", int(trajectory)),
-                                   ("setting", "=", int(setting))]).to_pandas()
+    out = _out_path(folder, out, f"{family}-{trajectory}-s{setting}.rrd")  # checked before the replay
+    try:
+        table = pq.read_table(folder / "runs.parquet",
+                              filters=[("family", "=", family), ("trajectory", "=", int(trajectory)),
+                                       ("setting", "=", int(setting))]).to_pandas()
+    except (OSError, ValueError, pa.ArrowException) as e:  # a truncated or foreign file
+        raise InspectError(f"{folder}/runs.parquet: cannot be read as a parquet table ({type(e).__name__}: "
+                           f"{str(e).splitlines()[0] if str(e) else e!r})") from None
     if len(table) != 1:
         raise InspectError(f"{folder}/runs.parquet holds {len(table)} rows for family {family!r}, trajectory "
                            f"{trajectory}, setting {setting}")
@@ -153,11 +173,26 @@ def inspect_row(folder, trajectory: int, setting: int, *, family: str | None = N
             entries.append(orc_entry)
             pairs.append((prefixes[0], orc_entry["prefix"], f"{tag} vs the oracle's plan"))
             summary_md += _oracle_md(orc)
-    out = Path(out) if out is not None else folder / "inspect" / f"{family}-{trajectory}-s{setting}.rrd"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    write_recording(out, trajectories=entries, pairs=pairs, findings_md=summary_md,
-                    recording_name=f"jaxik inspect {sweep.name}: {tag}")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        write_recording(out, trajectories=entries, pairs=pairs, findings_md=summary_md,
+                        recording_name=f"jaxik inspect {sweep.name}: {tag}")
+    except OSError as e:  # a full disk
+        raise InspectError(f"{e.filename or out}: cannot be written ({e.strerror or e})") from None
     return Inspection(path=out, row=row, replayed=replayed, differences=diff, oracle=orc)
+
+
+def _out_path(folder: Path, out, default: str) -> Path:
+    """The ``.rrd`` to write, checked before anything is computed: ``out``
+    (:func:`jaxik.runs._folder.check_out_file`) or ``DIR/inspect/<default>``, never through
+    a link inside the run folder."""
+    try:
+        if out is None:
+            _folder.check_no_links(folder, files=(), folders=("inspect",))
+            return _folder.check_out_file(folder / "inspect" / default, "the default --out")
+        return _folder.check_out_file(out, "--out")
+    except _folder.FolderError as e:
+        raise InspectError(str(e)) from None
 
 
 def _oracle_entry(traj, st, base: str, tag: str):
@@ -180,8 +215,8 @@ def _fmt(v) -> str:
 
 
 def _summary_md(tag, folder, sweep, row, replayed, diff) -> str:
-    lines = [f"# Inspect: {tag}", "",
-             f"Folder `{folder}`, sweep `{sweep.name}`, seed {sweep.seed}, dtype {sweep.dtype}, "
+    lines = [f"# Inspect: {md_text(tag)}", "",
+             f"Folder {md_text(folder)}, sweep {md_text(sweep.name)}, seed {sweep.seed}, dtype {sweep.dtype}, "
              f"{sweep.steps} steps of {sweep.dt:g} s.", ""]
     if diff:
         lines += [f"**The replay differs from the row in {len(diff)} of {len(replayed)} metric columns** "
@@ -190,7 +225,8 @@ def _summary_md(tag, folder, sweep, row, replayed, diff) -> str:
     else:
         lines.append(f"The replay equals the row in all {len(replayed)} metric columns of runs.parquet.")
     keys = ["completed", "clean", "smooth", "drivable", "stop_reason", "stop_time", "jumps", "contour_max"]
-    lines += ["", "| metric | value |", "|---|---|"] + [f"| {k} | {_fmt(row[k])} |" for k in keys if k in row.index]
+    lines += ["", "| metric | value |", "|---|---|"] + [f"| {k} | {md_cell(_fmt(row[k]))} |" for k in keys
+                                                        if k in row.index]
     return "\n".join(lines) + "\n"
 
 
@@ -215,10 +251,19 @@ def format_inspection(ins: Inspection) -> str:
     return "\n".join([head, *body, *orc, f"written: {ins.path}", f"view it: rerun {ins.path}"])
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="python -m jaxik.inspect",
+def main(argv=None, prog: str = "python -m jaxik.inspect", name: str | None = None) -> int:
+    """The command line: ``prog`` in the usage, ``name`` (default ``prog``) before every
+    error (``run_sweep.py inspect`` passes ``name="run_sweep.py"``: its one error style)."""
+    name = name or prog
+    p = argparse.ArgumentParser(prog=prog,
                                 description="Re-run one row of a run folder with full histories into its own "
                                             "Rerun recording, and check it against runs.parquet.")
+
+    def usage_error(message):  # argparse's own errors, in the same one-line style
+        p.print_usage(sys.stderr)
+        p.exit(2, f"{name}: error: {message}\n")
+
+    p.error = usage_error
     p.add_argument("folder", help="a finished run folder (sweep.toml, meta.json, runs.parquet)")
     p.add_argument("--trajectory", type=int, required=True, metavar="I", help="the row's trajectory id")
     p.add_argument("--setting", type=int, required=True, metavar="S", help="the row's setting index")
@@ -231,7 +276,7 @@ def main(argv=None) -> int:
         ins = inspect_row(args.folder, args.trajectory, args.setting, family=args.family, out=args.out,
                           oracle=not args.no_oracle, fixed=not args.no_fixed)
     except InspectError as e:
-        print(f"inspect: error: {e}", file=sys.stderr)
+        print(f"{name}: error: {e}", file=sys.stderr)
         return 2
     print(format_inspection(ins))
     return 0

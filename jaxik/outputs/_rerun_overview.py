@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 import rerun as rr
 
+from jaxik.core._text import md_cell
 from jaxik.batch._table import setting_columns
 from jaxik.engine._metrics import LEVELS
 from jaxik.outputs._rerun_shared import _JOINT_COLORS, SETTING_TIMELINE, _path
@@ -140,7 +141,7 @@ def _settings_table(summary, labels: list[str], levels) -> str:
     for pos, (k, (_, row), lab) in enumerate(zip(_setting_index(summary), levels.iterrows(), labels)):
         n = int(row["n"]) if np.isfinite(row["n"]) else ""
         cells = [f"{row[f'{x}_rate']:.3f} [{row[f'{x}_lo']:.3f}, {row[f'{x}_hi']:.3f}]" for x in lv]
-        lines.append(f"| {pos} | {k} | {n} | {' | '.join(cells)} | {lab.split(':', 1)[1].strip()} |")
+        lines.append(f"| {pos} | {k} | {n} | {' | '.join(cells)} | {md_cell(lab.split(':', 1)[-1].strip())} |")
     return "\n".join(lines) + "\n"
 
 

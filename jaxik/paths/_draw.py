@@ -16,7 +16,7 @@ import numpy as np
 from jaxtyping import Array, Int
 
 from jaxik.core._params import Settings
-from jaxik.core._run_keys import check_run_value, hold_seconds
+from jaxik.core._run_keys import check_dt_in_dtype, check_run_value, hold_seconds
 from jaxik.core._trajectory import Trajectory
 from jaxik.core._validate import check_uint32, resolve_dtype
 from jaxik.paths._families import resolve_family
@@ -26,10 +26,13 @@ from jaxik.paths._geometry import Path, sample
 DRAW_TILE = 256
 
 
-def check_time(steps, dt) -> None:
-    """``steps`` (T) and ``dt`` checked by the run-level keys' declarations (``ValueError``)."""
+def check_time(steps, dt, dtype_name: str | None = None) -> None:
+    """``steps`` (T) and ``dt`` checked by the run-level keys' declarations (``ValueError``);
+    with ``dtype_name``, ``dt`` as the run computes it too (:func:`jaxik.core._run_keys.check_dt_in_dtype`)."""
     check_run_value("steps", "steps", steps)
     check_run_value("dt", "dt", dt)
+    if dtype_name is not None:
+        check_dt_in_dtype("dt", dt, dtype_name, steps)
 
 
 def last_step(path: Path, speed, steps: int, dt, hold) -> Int[Array, ""]:
@@ -54,8 +57,8 @@ def sample_paths(family, seed: int, ids, steps: int, dt: float, speed=Settings.t
     stages: ``(family, seed, ids)`` of :func:`sample_family`, then ``(steps, dt, speed)``
     of :func:`jaxik.sample`, and ``dtype``.
     """
-    check_time(steps, dt)
     dtype_name = resolve_dtype(dtype)
+    check_time(steps, dt, dtype_name)
     ids = np.atleast_1d(check_uint32("ids", ids))
     with jax.enable_x64(dtype_name == "float64"):
         paths = sample_family(family, seed, ids, dtype_name)
@@ -113,9 +116,9 @@ def row_steps(family, seed: int, ids, steps: int, dt: float, speed=Settings.tool
     arguments as :func:`run_batch` (``speed``: the rows' ``tool_speed``, a scalar or one
     per id). ``simulate(sample_paths(family, seed, ids, steps, dt, speed)[i][:n[i]], st)``
     with ``n = row_steps(...)`` reproduces row ``ids[i]``."""
-    check_time(steps, dt)
-    hold = hold_seconds(hold)
     dtype_name = resolve_dtype(dtype)
+    check_time(steps, dt, dtype_name)
+    hold = hold_seconds(hold)
     ids = np.atleast_1d(np.asarray(ids))
     with jax.enable_x64(dtype_name == "float64"):
         paths = sample_family(family, seed, ids, dtype_name)

@@ -16,7 +16,9 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from jaxik.core._program import Pose
+from jaxik.core._run_keys import check_dt_in_dtype, check_run_value
 from jaxik.core._trajectory import Trajectory
+from jaxik.core._validate import concrete
 
 
 # ---------------------------------------------------------------- planar lines and arcs
@@ -226,6 +228,9 @@ def sample(path: Path, steps: int, dt, speed) -> "Trajectory":
     then has the same leading axis.
     """
     dtype = jnp.asarray(path.orientation.a0).dtype
+    d = concrete(dt)
+    if d is not None and d.ndim == 0:  # a concrete step: as the trajectory will hold it
+        check_dt_in_dtype("dt", check_run_value("dt", "dt", d.item()), jnp.dtype(dtype).name, int(steps))
     batch_shape = jnp.shape(path.orientation.angle)
     speed = jnp.broadcast_to(jnp.asarray(speed, dtype), batch_shape)
     tt, r, a, b, s = _sample(path, int(steps), jnp.asarray(dt, dtype), speed, len(batch_shape))

@@ -4,18 +4,23 @@ the compile cache and the terminal tables of a finished run."""
 from __future__ import annotations
 
 import argparse
+import hashlib
 import os
+import subprocess
 import sys
 import warnings
 from pathlib import Path as FsPath
 
 import jax
+import jaxlib
 from jax._src import xla_bridge
 from tqdm import tqdm
 
 from jaxik.engine._metrics import LEVELS
 from jaxik.runs._folder import PARTS, FolderError  # noqa: F401  (run_sweep.py catches it)
 from jaxik.runs._distributed import check_process_args
+from jaxik.runs._size import SizeWarning
+from jaxik.core._text import terminal_text
 from jaxik.runs._orchestrate import PartWarning, RunError, SweepResult, default_out, folder_sweep, preflight  # noqa: F401
 from jaxik.stats._select import RELAY_AXES
 from jaxik.core._run_keys import OVERRIDE_KEYS, RUN_SPECS
@@ -57,8 +62,9 @@ def parser(default_sweep: str) -> argparse.ArgumentParser:
 
 
 def show_warning(message, category, filename, lineno, file=None, line=None, _default=warnings.showwarning):
-    """jaxik's own warnings (a part recomputed on resume) as one line; others as Python shows them."""
-    if issubclass(category, PartWarning):
+    """jaxik's own warnings (a part recomputed on resume, a solver's grid far costlier than
+    the rest of the run) as one line; others as Python shows them."""
+    if issubclass(category, (PartWarning, SizeWarning)):
         print(f"run_sweep.py: warning: {message}", file=sys.stderr, flush=True)
     else:
         _default(message, category, filename, lineno, file, line)
@@ -121,13 +127,58 @@ def progress_bar(sweep: Sweep, group) -> _Bar:
 LEGACY_FUSION = "--xla_cpu_use_fusion_emitters=false"
 
 
+# The jaxlib releases whose XLA knows LEGACY_FUSION (the range pyproject.toml pins; a test
+# starts XLA with it): an unknown flag in XLA_FLAGS aborts the process, so jaxik adds it
+# only there (it changes speed and memory, not the rows).
+LEGACY_FUSION_JAXLIB = ("0.10.",)
+
+
 def fast_compile_flags(sweep: Sweep, flags: str) -> str:
     """``XLA_FLAGS`` for ``sweep``: ``flags`` plus XLA CPU's legacy fusion for a float32
     sweep, unless ``flags`` already names ``xla_cpu_use_fusion_emitters`` (the user's
-    choice wins)."""
+    choice wins) or the installed jaxlib is not one known to take the flag."""
     if "xla_cpu_use_fusion_emitters" in flags or sweep.dtype != "float32":
         return flags
+    if not jaxlib.__version__.startswith(LEGACY_FUSION_JAXLIB):
+        return flags
     return f"{flags} {LEGACY_FUSION}".strip()
+
+
+def check_xla_flags(flags: str, cache: str | None = None) -> None:
+    """That XLA starts with the user's ``XLA_FLAGS`` (``RunError`` naming the variable and
+    what XLA said): XLA aborts the whole process on a flag it does not know, with a native
+    line that names no variable, so a non-empty value is tried once in a child process
+    (``JAX_PLATFORMS=cpu``, ~2 s) before JAX starts here. A value that started is
+    remembered per jaxlib version in the cache folder's ``xla_flags_ok`` (``cache``:
+    ``JAXIK_CACHE``; ``"off"``: nothing remembered)."""
+    if not flags.strip():
+        return
+    key = hashlib.sha256(f"{jaxlib.__version__}\0{flags}".encode()).hexdigest()[:32]
+    memo = None if cache == "off" else FsPath(cache or FsPath.home() / ".cache" / "jaxik" / "xla").parent / "xla_flags_ok"
+    try:
+        if memo is not None and key in memo.read_text().split():
+            return
+    except OSError:
+        pass
+    env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
+    try:
+        res = subprocess.run([sys.executable, "-c", "import jax; jax.devices()"], env=env, capture_output=True,
+                             text=True, timeout=300)
+    except (OSError, subprocess.SubprocessError) as e:
+        raise RunError(f"XLA_FLAGS = {flags!r}: could not try XLA with it ({e})") from None
+    if res.returncode != 0:
+        lines = [x for x in res.stderr.splitlines() if x.strip()]
+        said = next((x for x in reversed(lines) if "XLA_FLAGS" in x or "flag" in x.lower()), lines[-1] if lines else "")
+        said = said.split("] ", 1)[-1].strip()  # the text of a native log line
+        raise RunError(f"XLA_FLAGS = {flags!r}: XLA does not start with it ({said or f'exit code {res.returncode}'}); "
+                       "fix or unset the environment variable XLA_FLAGS")
+    if memo is not None:
+        try:
+            memo.parent.mkdir(parents=True, exist_ok=True)
+            with open(memo, "a") as f:
+                f.write(key + "\n")
+        except OSError:
+            pass
 
 
 def use_fast_compile(sweep: Sweep) -> bool:
@@ -170,11 +221,12 @@ def summary_text(result: SweepResult) -> str:
     rows1, rows2 = [], []
     for r in summary.itertuples():
         fixed = r.method == "fixed"
-        ident = (r.family, str(r.setting), str(getattr(r, "label", "")), r.method,
+        label = terminal_text(getattr(r, "label", ""))  # user text: no escape sequence reaches the terminal
+        ident = (terminal_text(r.family), str(r.setting), label, r.method,
                  *("-" if fixed else f"{getattr(r, c):g}" for c in RELAY_AXES), str(r.n))
         rows1.append((*ident, *(_ci(r, k) for k in lv), f"{r.jump_rate:6.1%}", f"{r.violation_rate:6.1%}"))
         g = lambda c, f="{:.3g}": f.format(getattr(r, c)) if hasattr(r, c) else "-"  # noqa: E731
-        rows2.append((r.family, str(r.setting), str(getattr(r, "label", "")),
+        rows2.append((terminal_text(r.family), str(r.setting), label,
                       f"{g('reversal_rate_max_mean')} / {g('reversal_rate_max_p95')} / {g('reversal_rate_max_max')}",
                       f"{g('speed_ratio_p95')} / {g('speed_ratio_max')}",
                       "-" if fixed else f"{g('base_switch_rate_mean')} / {g('base_switch_rate_max')}",
@@ -189,6 +241,6 @@ def summary_text(result: SweepResult) -> str:
     folders = [result.out / d for d in ("figures", PARTS) if (result.out / d).is_dir()]
     lines += ["", f"{len(result.runs)} rows ({sweep.trajectories} trajectories x {len(sweep.settings)} settings x "
               f"{nf} famil{'y' if nf == 1 else 'ies'}), {sweep.steps} steps each, in {result.wall_s:.1f} s{rate}",
-              f"written to {result.out}/:", *(f"  {p}" for p in result.files),
-              *(f"  {p}/ ({sum(1 for _ in p.iterdir())} files)" for p in folders)]
+              f"written to {terminal_text(result.out)}/:", *(f"  {terminal_text(p)}" for p in result.files),
+              *(f"  {terminal_text(p)}/ ({sum(1 for _ in p.iterdir())} files)" for p in folders)]
     return "\n".join(lines)

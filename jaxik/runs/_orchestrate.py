@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
-import json
+import errno
 import shutil
 import sys
 import time
@@ -40,15 +40,11 @@ from jaxik.runs._folder import FolderError
 from jaxik.runs._parts import PartSpec
 from jaxik.runs._outputs import FOLDER_FILES, Output, Products
 from jaxik.runs._provenance import compile_seconds, environment, git_dirty, output_sizes, peak_rss_mb, write_meta
-from jaxik.core._run_keys import OVERRIDE_KEYS
-from jaxik.runs._sweep import Sweep, SweepError, load_sweep
+from jaxik.runs._resume import RunError, check_resume_folder, folder_sweep  # noqa: F401  (re-exported)
+from jaxik.runs._sweep import Sweep, load_sweep
 from jaxik.stats._stats import RATES, REALS, SPREADS, summarize
 
 PARTS = _folder.PARTS
-
-
-class RunError(RuntimeError):
-    """A run that cannot proceed (bad output folder, mismatched resume...); exit code 2."""
 
 
 class PartWarning(UserWarning):
@@ -81,59 +77,6 @@ def part_specs(sweep: Sweep) -> list[PartSpec]:
     return _parts.expected_parts([f.name for f in sweep.families], plan.n_rows, plan.chunk_size)
 
 
-def folder_sweep(out: FsPath, overrides: dict | None = None) -> Sweep:
-    """The sweep a run folder holds: its ``sweep.toml`` with the run-level overrides its
-    ``meta.json`` recorded (a copied or moved folder resumes from itself alone)."""
-    try:
-        recorded = json.loads((out / "meta.json").read_text())
-    except (OSError, ValueError):
-        recorded = {}
-    recorded = recorded if isinstance(recorded, dict) else {}
-    given = {k: recorded.get(k) for k in OVERRIDE_KEYS} | {k: v for k, v in (overrides or {}).items() if v is not None}
-    return load_sweep(out / "sweep.toml", given)
-
-
-def _difference(out: FsPath, sweep: Sweep) -> str:
-    """Which run-level value, family or setting differs between the folder's sweep and ``sweep``."""
-    try:
-        theirs = folder_sweep(out)
-    except (SweepError, OSError):
-        return ""
-    for f in ("seed", "trajectories", "dt", "steps", "dtype", "chunk_size", "hold", "families", "settings"):
-        a, b = getattr(theirs, f), getattr(sweep, f)
-        if a != b:
-            if f == "settings" and len(a) == len(b):
-                i = next(i for i, (x, y) in enumerate(zip(a, b)) if x != y)
-                k = next(k for k in sorted(set(a[i]) | set(b[i])) if a[i].get(k) != b[i].get(k))
-                return f"; setting {i} differs in {k}: {a[i].get(k)!r} in the folder, {b[i].get(k)!r} here"
-            shown = (lambda v: f"{len(v)} settings") if f == "settings" else repr
-            return f"; {f} differs: {shown(a)} in the folder, {shown(b)} here"
-    return ""
-
-
-def check_resume_folder(out: FsPath, sweep: Sweep) -> None:
-    """That ``out`` holds this sweep's ``meta.json`` and a ``parts/`` folder (``RunError``)."""
-    meta = out / "meta.json"
-    try:
-        recorded = json.loads(meta.read_text())
-    except FileNotFoundError:
-        raise RunError(f"--resume {out}: no meta.json, not a complete jaxik run folder; nothing was changed") from None
-    except (OSError, ValueError) as e:
-        why = e.strerror if isinstance(e, OSError) else f"not valid JSON ({str(e).splitlines()[0]})"
-        raise RunError(f"--resume {out}: meta.json cannot be read: {why}; nothing was changed") from None
-    fp = recorded.get("fingerprint") if isinstance(recorded, dict) else None
-    if not isinstance(fp, str):
-        raise RunError(f"--resume {out}: meta.json holds no sweep fingerprint (not written by jaxik, or damaged); "
-                       "nothing was changed")
-    if fp != sweep.fingerprint():
-        raise RunError(f"--resume {out}: the folder was written by a different sweep (fingerprint {fp}, this sweep "
-                       f"{sweep.fingerprint()}{_difference(out, sweep)}): {out / 'sweep.toml'} is not {sweep.path}; "
-                       f"pass --resume {out} alone to complete it from its own sweep.toml; nothing was changed")
-    if not (out / PARTS).is_dir():
-        raise RunError(f"--resume {out}: no {PARTS}/ folder, so there is nothing to resume; start a new run with "
-                       f"--out (or --force {out}); nothing was changed")
-
-
 def preflight(sweep: Sweep, out, *, resume: bool = False, force: bool = False, max_rows: int | None = None) -> FsPath:
     """Every check a run makes before it creates or changes anything: the size of the plan
     (:func:`jaxik.runs._size.check_size`, ``--max-rows``), the settings (built once, so values
@@ -141,10 +84,7 @@ def preflight(sweep: Sweep, out, *, resume: bool = False, force: bool = False, m
     may be done with it (:func:`jaxik.runs._folder.check_out`, ``check_reuse``) and, on resume,
     the folder's ``meta.json`` and ``parts/``. Returns the absolute folder. Raises
     :class:`jaxik.runs._folder.FolderError` or :class:`RunError`."""
-    est = _size.estimate(sweep.trajectories, len(sweep.settings), sweep.steps, sweep.dtype,
-                         n_families=len(sweep.families))
-    _size.check_size(est, max_rows=max_rows, n_trajectories=sweep.trajectories)
-    sweep.build_settings()
+    _size.check_plan(sweep, max_rows=max_rows)  # rows first, then (settings built) the solvers' grids
     out = _folder.check_out(out, "--resume" if resume else "--out")
     _folder.check_reuse(out, force=force, resume=resume)
     if resume:
@@ -153,15 +93,18 @@ def preflight(sweep: Sweep, out, *, resume: bool = False, force: bool = False, m
 
 
 def _clear_outputs(out: FsPath) -> None:
-    """Remove a previous run's own outputs (the folder holds jaxik's marker)."""
+    """Remove a previous run's own outputs (the folder holds jaxik's marker). Every name is
+    checked first (:func:`jaxik.runs._folder.check_no_links`): a link is refused before
+    anything is removed, so a refused ``--force`` changes nothing."""
+    _folder.check_no_links(out)
     for name in FOLDER_FILES:
         (out / name).unlink(missing_ok=True)
     if (out / PARTS).is_dir():
         shutil.rmtree(out / PARTS)
     figures = out / "figures"
     if figures.is_dir():
-        for p in figures.glob("*"):
-            if p.is_file():
+        for p in figures.iterdir():
+            if p.is_file():  # no link is left here (checked above)
                 p.unlink()
 
 
@@ -192,7 +135,7 @@ def prepare_folder(out: FsPath, sweep: Sweep, mode: str) -> list[int]:
     if mode == "replace":
         _clear_outputs(out)
     parts.mkdir(parents=True, exist_ok=True)
-    (out / "sweep.toml").write_text(sweep.source)
+    _folder.write_file(out / "sweep.toml", sweep.source)
     write_meta(out, sweep, {})
     return list(range(len(specs)))
 
@@ -247,8 +190,9 @@ def merge(out: FsPath, sweep: Sweep) -> None:
         for t in tasks(sweep):
             table = pq.read_table(out / PARTS / t.part_name(sweep))
             check.add(*(table.column(k).to_numpy(zero_copy_only=False) for k in ("family", "setting", "trajectory")))
-            if writer is None:
-                writer = pq.ParquetWriter(tmp, table.schema)
+            if writer is None:  # the table carries its sweep's fingerprint (python -m reports checks it)
+                meta = {**(table.schema.metadata or {}), _folder.FINGERPRINT_KEY: sweep.fingerprint().encode()}
+                writer = pq.ParquetWriter(tmp, table.schema.with_metadata(meta))
             writer.write_table(table.cast(writer.schema))
         if writer is not None:
             writer.close()
@@ -399,8 +343,15 @@ def _run(sweep: Sweep, out: FsPath, group, *, resume, force, outputs, paper, pro
             mode = claim.enter_context(_folder.claim_folder(out, force=force, resume=resume))
             return prepare_folder(out, sweep, mode)
 
-        return _run_claimed(sweep, out, group, prepare, outputs=outputs, paper=paper, progress=progress,
-                            stage=stage)
+        try:
+            return _run_claimed(sweep, out, group, prepare, outputs=outputs, paper=paper, progress=progress,
+                                stage=stage)
+        except OSError as e:  # a full disk, a lost mount: one line naming the path and the next step
+            if isinstance(e, ConnectionError):  # the processes' runtime, not the folder
+                raise
+            full = e.errno in (errno.ENOSPC, errno.EDQUOT) or "No space left" in str(e)
+            where = e.filename or f"a file in {out}"
+            raise RunError(f"{where}: {e.strerror or e}; {_folder.next_step(out, full)}") from None
 
 
 def _run_claimed(sweep: Sweep, out: FsPath, group, prepare, *, outputs, paper, progress,

@@ -30,12 +30,8 @@ from typing import Any, Protocol
 
 import pandas as pd
 
+from jaxik.runs._folder import FOLDER_FILES  # noqa: F401  (the names --force removes, declared with the folder)
 from jaxik.runs._sweep import Sweep
-
-# Every file a run may write into its folder besides parts/ (and figures/, which the
-# report owns): --force removes exactly these, never anything else a jaxik folder holds.
-FOLDER_FILES = ("runs.parquet", "runs.parquet.tmp", "summary.csv", "summary.parquet", "recording.rrd",
-                "report.html", "report.md", "sweep.toml", "meta.json", "meta.tmp")
 
 
 class Output(Protocol):

@@ -13,6 +13,7 @@ from pathlib import Path as FsPath
 
 import jax
 
+from jaxik.runs._folder import write_file
 from jaxik.runs._sweep import Sweep
 
 
@@ -27,7 +28,7 @@ def write_meta(out: FsPath, sweep: Sweep, extra: dict) -> dict:
     })
     meta.update(extra)
     tmp = meta_path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(meta, indent=2, default=str))
+    write_file(tmp, json.dumps(meta, indent=2, default=str))  # never through a link
     tmp.replace(meta_path)
     return meta
 

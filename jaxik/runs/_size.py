@@ -2,19 +2,29 @@
 
 Plain integer arithmetic on the plan, before anything is allocated; a refusal is a
 :class:`SizeError` (a :class:`jaxik.runs._folder.FolderError`) saying the estimate and
-the limit.
+the limit. A whole-path solver's rows cost what its grid holds (:attr:`Method.grid
+<jaxik.core._registry.Method>`: the oracle's ``2·q7_max / (q7_dot·dt/refine)`` cells per
+step), counted in the time and the memory of :func:`check_plan`; a grid that makes its
+part of the time far larger than the rest is warned about (:class:`SizeWarning`).
 """
 
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass
 
+from jaxik.batch._batch import stack_settings
+from jaxik.core import _registry
 from jaxik.runs._folder import FolderError
 
 
 class SizeError(FolderError):
     """The run's plan is too large for the limit (free memory or ``--max-rows``)."""
+
+
+class SizeWarning(UserWarning):
+    """A solver's grid makes its part of the run far longer than the rest (the run goes on)."""
 
 
 # Measured by benchmarks/bench_scaling.py (README, "Performance"): a run peaks near
@@ -28,6 +38,16 @@ SETTING_BYTES = 4096
 STEPS_PER_S = {"float32": 2.66e6, "float64": 0.71e6}
 # Trajectory ids and setting indices enter the kernel as int32.
 MAX_IDS = 2**31 - 1
+# A solver's grid: cells per second (float32, 2 host devices of the 2-core development CPU
+# under load, 2026-12-17: the oracle at 2 003 cells per step 5.0e6/s, at 3e5 cells 3.8e6/s,
+# dead paths up to 2e7/s), and the bytes of a cell per device in flight (V and the 6
+# joints, old and new, plus temporaries: 16 numbers).
+GRID_CELLS_PER_S = 4e6
+GRID_CELL_NUMBERS = 16
+# Warned about: a grid whose part of the time is over GRID_WARN_S and over GRID_WARN_FACTOR
+# times the step methods' (sweeps/methods.toml's oracle is ~150 times its other rows).
+GRID_WARN_S = 30.0
+GRID_WARN_FACTOR = 1000.0
 
 
 @dataclass(frozen=True)
@@ -39,12 +59,16 @@ class Estimate:
     steps: int
     dtype: str
     memory_bytes: int  # peak, at the end of the run when the table is loaded
-    seconds: float  # compute time at STEPS_PER_S
+    seconds: float  # compute time at STEPS_PER_S (and the grids' at GRID_CELLS_PER_S)
+    grid_seconds: float = 0.0  # of which the solvers' grids
+    grid_cells: int = 0  # the widest grid's cells per step of a row
 
     def describe(self) -> str:
+        grid = (f", of which ~{_duration(self.grid_seconds)} on a solver's grid of {self.grid_cells:,} cells per "
+                f"step at {GRID_CELLS_PER_S / 1e6:.2g} M cells/s") if self.grid_cells else ""
         return (f"{self.rows:,} rows ({self.settings:,} settings) × {self.steps:,} steps, {self.dtype}: "
                 f"~{_bytes(self.memory_bytes)} of memory, ~{_duration(self.seconds)} at "
-                f"{STEPS_PER_S.get(self.dtype, STEPS_PER_S['float64']) / 1e6:.2f} M steps/s")
+                f"{STEPS_PER_S.get(self.dtype, STEPS_PER_S['float64']) / 1e6:.2f} M steps/s{grid}")
 
 
 def _bytes(n: float) -> str:
@@ -63,12 +87,58 @@ def _duration(s: float) -> str:
 
 
 def estimate(n_trajectories: int, n_settings: int, steps: int, dtype: str = "float32", *,
-             n_families: int = 1) -> Estimate:
-    """Rows, memory and time of a run from its plan (plain integer arithmetic, no arrays)."""
-    rows = int(n_trajectories) * int(n_settings) * int(n_families)
-    memory = BASE_BYTES + rows * ROW_BYTES + int(n_settings) * SETTING_BYTES
+             n_families: int = 1, grid_rows: int = 0, grid_cells: int = 0, devices: int | None = None,
+             grid_work: int | None = None) -> Estimate:
+    """Rows, memory and time of a run from its plan (plain integer arithmetic, no arrays).
+
+    ``grid_rows`` of the settings (per trajectory and family) are a solver's, on a grid of
+    at most ``grid_cells`` cells per step (``grid_work``: the sum of their cells per step,
+    default ``grid_rows · grid_cells``); each of the ``devices`` (default: one per core)
+    holds one row's grid at a time."""
+    paths = int(n_trajectories) * int(n_families)
+    rows = paths * int(n_settings)
+    work = paths * (int(grid_rows) * int(grid_cells) if grid_work is None else int(grid_work))
+    grid_s = work * int(steps) / GRID_CELLS_PER_S
+    itemsize = 4 if dtype == "float32" else 8
+    devices = devices or os.cpu_count() or 1
+    memory = (BASE_BYTES + rows * ROW_BYTES + int(n_settings) * SETTING_BYTES
+              + int(grid_cells) * GRID_CELL_NUMBERS * itemsize * devices)
     rate = STEPS_PER_S.get(dtype, STEPS_PER_S["float64"])
-    return Estimate(rows, int(n_settings), int(steps), dtype, memory, rows * int(steps) / rate)
+    step_s = (rows - paths * int(grid_rows)) * int(steps) / rate
+    return Estimate(rows, int(n_settings), int(steps), dtype, memory, step_s + grid_s, grid_s, int(grid_cells))
+
+
+def check_plan(sweep, *, max_rows: int | None = None, memory: int | None = None) -> Estimate:
+    """The size checks of a sweep's plan (:func:`check_size`), before anything is computed:
+    its rows first (before the settings are built), then, settings built, with the cells
+    of the solvers' grids (:attr:`jaxik.core._registry.Method.grid`); a :class:`SizeWarning`
+    says when a grid makes its part of the time far larger than the rest."""
+    dims = (sweep.trajectories, len(sweep.settings), sweep.steps, sweep.dtype)
+    est = estimate(*dims, n_families=len(sweep.families))
+    check_size(est, max_rows=max_rows, memory=memory, n_trajectories=sweep.trajectories)
+    by_method: dict[str, list] = {}
+    for st in sweep.build_settings():
+        by_method.setdefault(st.method, []).append(st)
+    solvers = {m: sts for m, sts in by_method.items() if _registry.get(m).grid is not None}
+    if not solvers:
+        return est
+    cells = [(len(sts), int(_registry.get(m).grid(stack_settings(sts), float(sweep.dt))), m)
+             for m, sts in solvers.items()]
+    widest = max(c for _, c, _ in cells)
+    if widest > MAX_IDS:
+        raise SizeError(f"{sweep.path}: a solver's grid of {widest:,} cells per step: at most {MAX_IDS:,} (cell indices "
+                        "are int32); make the grid coarser (a larger q7_dot or dt, a smaller q7_max or oracle_refine)")
+    est = estimate(*dims, n_families=len(sweep.families), grid_rows=sum(n for n, _, _ in cells), grid_cells=widest,
+                   grid_work=sum(n * c for n, c, _ in cells))
+    check_size(est, max_rows=max_rows, memory=memory, n_trajectories=sweep.trajectories)
+    rest = est.seconds - est.grid_seconds
+    if est.grid_seconds > GRID_WARN_S and est.grid_seconds > GRID_WARN_FACTOR * rest:
+        name = max(cells, key=lambda x: x[1])[2]
+        warnings.warn(f"{sweep.path}: the {name} settings' grid of {widest:,} cells per step makes them "
+                      f"~{_duration(est.grid_seconds)} of the run's estimated ~{_duration(est.seconds)} (at "
+                      f"{GRID_CELLS_PER_S / 1e6:.2g} M cells/s); a coarser grid (a larger q7_dot or dt, a smaller "
+                      "q7_max or oracle_refine) is far faster", SizeWarning, stacklevel=3)
+    return est
 
 
 def available_memory() -> int | None:

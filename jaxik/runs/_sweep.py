@@ -44,6 +44,8 @@ import difflib
 import hashlib
 import itertools
 import math
+import os
+import stat
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -56,7 +58,8 @@ from jaxik.runs._folder import check_name
 from jaxik.paths._families import FAMILIES, Orientation, family_from_name
 from jaxik.core._params import DEFAULT_METHOD, Settings
 from jaxik.core import _registry as _methods
-from jaxik.core._run_keys import MAX_STEPS, RUN_SPECS
+from jaxik.core._run_keys import MAX_STEPS, RUN_SPECS, check_dt_in_dtype
+from jaxik.core._text import check_label
 from jaxik.core._schema import check_value, leaves, specs
 from jaxik.batch._table import settings_from
 
@@ -315,6 +318,10 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None,
         steps = int(round(ratio)) + 1
         if steps < 2:
             raise SweepError(f"{file}: duration = {value('duration')!r} / dt = {dt!r}: {steps} step, T must be >= 2")
+    try:  # dt as the kernel computes with it, in the sweep's dtype
+        check_dt_in_dtype("dt", dt, dtype, steps)
+    except ValueError as e:
+        raise SweepError(f"{file}: {e}") from None
 
     if "family" in doc and "families" in doc:
         raise SweepError(f"{file}: give either [family] or [[families]], not both")
@@ -353,8 +360,10 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None,
             raise SweepError(f"{file}: {prefix or 'group'} must be a table")
         fixed, axes = _axes(file, prefix, g, rng)
         label = g.get("label", f"group {gi}") if "group" in doc else ""
-        if not isinstance(label, str):
-            raise SweepError(f"{file}: {prefix}label = {label!r}: must be a string")
+        try:  # printed in the CLI's tables and the reports: no control characters
+            check_label(f"{prefix}label", label)
+        except ValueError as e:
+            raise SweepError(f"{file}: {e}") from None
         keys = [k for k, _ in axes]
         if len(set(keys)) != len(keys):
             raise SweepError(f"{file}: {prefix}: axis given twice among {keys}")
@@ -377,11 +386,23 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None,
                  settings=tuple(settings), source=text, path=file, hold=hold)
 
 
+def _file_kind(mode: int) -> str:
+    kinds = ((stat.S_ISDIR, "a directory"), (stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISCHR, "a character device"),
+             (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+    return next((what for test, what in kinds if test(mode)), "not a regular file")
+
+
 def load_sweep(path, overrides: dict | None = None, override_prefix: str = "overrides.") -> Sweep:
     """Read and validate a sweep file (:func:`parse_sweep`)."""
     p = FsPath(path)
-    if not p.is_file():
-        raise SweepError(f"{path}: no such sweep file")
+    try:
+        mode = os.stat(p).st_mode
+    except FileNotFoundError:
+        raise SweepError(f"{path}: no such sweep file") from None
+    except OSError as e:  # a name too long, a loop of links, a folder that may not be read...
+        raise SweepError(f"{path}: cannot be read as a sweep file ({e.strerror or e})") from None
+    if not stat.S_ISREG(mode):  # a FIFO or a device would block or never end; a folder is no file
+        raise SweepError(f"{path}: is {_file_kind(mode)}, not a sweep file (a TOML text file)")
     try:
         text = p.read_text(encoding="utf-8")
     except UnicodeDecodeError as e:
