@@ -84,4 +84,4 @@ def check_resume_folder(out: FsPath, sweep: Sweep) -> None:
                        f"pass --resume {out} alone to complete it from its own sweep.toml; nothing was changed")
     if not (out / PARTS).is_dir():
         raise RunError(f"--resume {out}: no {PARTS}/ folder, so there is nothing to resume; start a new run with "
-                       f"--out (or --force {out}); nothing was changed")
+                       f"--out (or --out {out} --force); nothing was changed")
