@@ -19,6 +19,9 @@ from jaxik.outputs import _inspect
 from jaxik.batch._replay import replay_rows
 from jaxik.table import metrics_columns
 
+# A whole run, then inspect's replays of its rows: the end-to-end layer (.ci/run runs it).
+pytestmark = pytest.mark.e2e
+
 # 8 paths x 2 settings, 10 s at most (each row: its path time + hold). One method only,
 # to compile one batch kernel (the fixed base beside a row goes through the
 # same replay_entries as the recording's worst-K pairs, which test_cli covers).

@@ -320,6 +320,7 @@ def test_bad_input_exits_2_with_a_clear_message(runs, tmp_path, capsys):
         reports.build_report(tmp_path / "nowhere")
 
 
+@pytest.mark.e2e  # re-simulates the seed's scenario, as a whole run's report does
 def test_paper_family_is_resimulated_with_the_sweeps_settings(runs, paper_runs, tmp_path):
     (tmp_path / "meta.json").write_text('{"dt": 0.01, "dtype": "float32"}')
     runs.assign(family="paper").to_parquet(tmp_path / "runs.parquet")

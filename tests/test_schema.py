@@ -117,6 +117,7 @@ def drift_method():
     jaxik.methods.unregister("drift")
 
 
+@pytest.mark.e2e  # a whole run with its report
 def test_a_registered_method_runs_through_run_sweep(drift_method, tmp_path):
     with pytest.raises(SweepError, match=r"drift = 0.1: a parameter of method 'drift', but this setting's method is 'relay'"):
         parse_sweep("drift = 0.1\n", "s.toml")
