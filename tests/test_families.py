@@ -30,7 +30,7 @@ def _start_poses(family, n):
     return jax.jit(jax.vmap(first))(path_keys(0, np.arange(n)))
 
 
-@pytest.mark.parametrize("family", [jaxik.SeedLike(), jaxik.Spline(), jaxik.Paper()], ids=lambda f: f.name)
+@pytest.mark.parametrize("family", [jaxik.SeedLike(), jaxik.Spline(), jaxik.Workspace(), jaxik.Paper()], ids=lambda f: f.name)
 def test_every_start_is_reachable_and_within_limits(family):
     n = N if family.name != "paper" else 1
     pose = jax.tree.map(lambda x: np.asarray(x, np.float64), _start_poses(family, n))

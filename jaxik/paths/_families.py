@@ -74,15 +74,19 @@ def _start_score(r, a, b):
 # Jitted so that an eager (un-jitted) vmap of a family's sample, as in sample_paths,
 # compiles the 32 IK candidates once instead of dispatching them op by op.
 @functools.partial(jax.jit, static_argnums=1)
-def _pick_start(points, dtype):
-    """The first clean candidate start of ``points`` (shape ``(START_TRIES, 3)``, ``(x, y, z)``),
-    else the least bad; the orientation at ``s = 0`` is always ``a0, b0`` (an excursion's
-    turn is ``sin²`` of its progress, zero at its start, and starts at ``s >= 0``)."""
+def _pick_index(points, dtype):
+    """The index of the first clean candidate start of ``points`` (shape ``(START_TRIES, 3)``,
+    ``(x, y, z)``), else of the least bad; the orientation at ``s = 0`` is always ``a0, b0``
+    (an excursion's turn is ``sin²`` of its progress, zero at its start, and starts at ``s >= 0``)."""
     ori = constant_orientation(dtype)
     score = jax.vmap(lambda r: _start_score(r, ori.a0, ori.b0))(points)
     clean = score <= 1
-    i = jnp.where(jnp.any(clean), jnp.argmax(clean), jnp.argmin(score))
-    return points[i]
+    return jnp.where(jnp.any(clean), jnp.argmax(clean), jnp.argmin(score))
+
+
+def _pick_start(points, dtype):
+    """The candidate start :func:`_pick_index` picks."""
+    return points[_pick_index(points, dtype)]
 
 
 @dataclass(frozen=True)
@@ -226,8 +230,9 @@ class Workspace:
     straddles ``x = 0``, so most paths cross the plane where, at q7 = 0, ``x* − q7``
     changes sign (the third singular position: q4, q5, q6 flip), many leave
     ``|q3| < π/2`` (W nearer the shoulder than 0.99 m), and half carry an orientation
-    excursion. Measured on 128 draws (seed 5, 6 s): the fixed base completes all of them
-    (never unreachable) and is clean on 14 %, the relay on 63 %.
+    excursion. The first waypoint is drawn by the clean-start rule (``START_MARGIN``, judged
+    after the shrinking). Measured on 128 draws before that rule (seed 5, 6 s): the fixed base
+    completes all of them (never unreachable) and is clean on 14 %, the relay on 63 %.
     """
 
     waypoints: int = param(5, kind="int", range=closed(2), doc="random points the curve passes through")
@@ -255,17 +260,32 @@ class Workspace:
         cw = np.asarray(self.center, float) - np.array([0.0, float(self.L4), float(self.L1)])
         return float(self.reach) - float(self.L4) * abs(float(self.orientation.angle[1])) - float(np.linalg.norm(cw))
 
-    def sample(self, key, dtype) -> Path:
+    def _shrink(self, wp, c, dtype):
+        """The factor λ <= 1 that brings the curve through ``wp`` within ``room`` of ``c``."""
         k = int(self.waypoints)
-        u = _draw(key, (3 * k + Orientation.n_draws,), dtype)
-        c = jnp.asarray(self.center, dtype)
-        wp = c + (2 * u[: 3 * k].reshape(k, 3) - 1) * jnp.asarray(self.spread, dtype)
         uu = jnp.linspace(0, k - 1, 64 * (k - 1) + 1, dtype=dtype)
         pts = jax.vmap(lambda x: _catmull_rom(wp, x))(uu)
         dev = jnp.max(jnp.linalg.norm(pts - c, axis=-1))
-        lam = jnp.minimum(1.0, self.room / jnp.maximum(dev, 1e-9)).astype(dtype)
+        return jnp.minimum(1.0, self.room / jnp.maximum(dev, 1e-9)).astype(dtype)
+
+    def sample(self, key, dtype) -> Path:
+        # The clean-start rule (START_MARGIN) on the first waypoint: its START_TRIES candidates
+        # are judged by the start they give after the shrinking (λ depends on the whole curve),
+        # and the first clean one is kept. The first candidate is the draw the family made
+        # before the rule (a longer draw keeps its prefix), so a path that started clean keeps
+        # its curve (seed 99, first 2000: 916 of the 922 clean starts within 1e-5 m, float32).
+        k = int(self.waypoints)
+        n_u = 3 * k + Orientation.n_draws
+        u = _draw(key, (n_u + 3 * (START_TRIES - 1),), dtype)
+        c = jnp.asarray(self.center, dtype)
+        spread = jnp.asarray(self.spread, dtype)
+        wp = c + (2 * u[: 3 * k].reshape(k, 3) - 1) * spread
+        cand = c + (2 * jnp.concatenate([u[0:3][None], u[n_u:].reshape(START_TRIES - 1, 3)]) - 1) * spread
+        lams = jax.vmap(lambda w0: self._shrink(wp.at[0].set(w0), c, dtype))(cand)
+        wp = wp.at[0].set(cand[_pick_index(c + lams[:, None] * (cand - c), dtype)])
+        lam = self._shrink(wp, c, dtype)
         geometry = spline_path(c + lam * (wp - c))
-        return Path(geometry=geometry, orientation=self.orientation.sample(u[3 * k:], geometry.total_length, dtype))
+        return Path(geometry=geometry, orientation=self.orientation.sample(u[3 * k:n_u], geometry.total_length, dtype))
 
 
 FAMILIES = {"seed_like": SeedLike, "spline": Spline, "paper": Paper, "workspace": Workspace}
