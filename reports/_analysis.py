@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from jaxik.stats import DRIVE_SLACK, LEVELS, best_setting, derived_columns, matched_fixed, summarize, wilson
+from jaxik.stats import DRIVE_SLACK, LEVELS, assessed_levels, best_setting, derived_columns, matched_fixed, summarize, wilson
 from jaxik.stats import representatives as reference_settings
 from jaxik.table import INDICATORS, JOINTS6, JOINTS7, setting_columns
 
@@ -56,16 +56,20 @@ def failure_mode(runs: pd.DataFrame) -> pd.Series:
     mark(~r["completed"].astype(bool), "unreachable")
     mark(r["has_jump"].astype(bool), "jump")
     mark(r["has_violation"].astype(bool), "limit violation")
+    # A level a row's method does not assess (the oracle's smooth, drivable) is no failure.
+    methods = r["method"] if "method" in r else pd.Series("", index=r.index)
+    judged = {lv: methods.map({m: lv in assessed_levels(m) for m in methods.unique()}).to_numpy(bool)
+              for lv in ("smooth", "drivable")}
     if "smooth" in r:
-        mark(~r["smooth"].astype(bool), "joint reversals")
+        mark(~r["smooth"].astype(bool) & judged["smooth"], "joint reversals")
     if "drivable" in r:
         slack = 1 + DRIVE_SLACK
         over = np.zeros(len(r), bool)
         for c in ("speed_ratio", "speed_ratio_q7"):
             if c in r:
                 over |= r[c].to_numpy(float) > slack
-        mark(~r["drivable"].astype(bool) & over, "program speed over its drive")
-        mark(~r["drivable"].astype(bool), "contour error over contour_tol")
+        mark(~r["drivable"].astype(bool) & judged["drivable"] & over, "program speed over its drive")
+        mark(~r["drivable"].astype(bool) & judged["drivable"], "contour error over contour_tol")
     return pd.Series(mode, index=runs.index)
 
 
@@ -85,8 +89,14 @@ def fmt_pct(x: float) -> str:
     return f"{100 * float(x):.1f}"
 
 
+NOT_ASSESSED = "–"
+
+
 def fmt_rate(p: float, lo: float, hi: float) -> str:
-    """A rate with its interval as written everywhere in the report: ``87.5 % [64.0, 96.5]``."""
+    """A rate with its interval as written everywhere in the report: ``87.5 % [64.0, 96.5]``;
+    a level the method does not assess (a NaN rate, jaxik.stats.summarize) is "–", never a number."""
+    if not np.isfinite(float(p)):
+        return NOT_ASSESSED
     return f"{fmt_pct(p)} % [{fmt_pct(lo)}, {fmt_pct(hi)}]"
 
 

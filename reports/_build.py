@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 import time
 
+import numpy as np
 import pandas as pd
 
 from . import _compare, _figures, _paper
 from ._analysis import (
     DEFAULT_ROBUST_LEVEL,
+    NOT_ASSESSED,
     RATE_NAMES,
     RATE_TITLES,
     Finding,
@@ -44,6 +46,9 @@ def _ident_header(summ: pd.DataFrame) -> list[str]:
 
 
 def _rate_cell(r, k) -> str:
+    """A rate and its interval; "–" where the method does not assess the level (a NaN rate)."""
+    if not np.isfinite(float(r[f"{k}_rate"])):
+        return NOT_ASSESSED
     return f"{fmt_pct(r[f'{k}_rate'])} {fmt_ci_short(r[f'{k}_lo'], r[f'{k}_hi'])}"
 
 
@@ -242,6 +247,9 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
     header, rows = level_table(summ, runs)
     doc.table(header, rows, left={header.index("method and parameters"), len(header) - 1}
               | ({0} if "family" in header else set()))
+    if any(NOT_ASSESSED in row for row in rows):
+        doc.note(f"{NOT_ASSESSED}: a level the method does not assess (the oracle decides the clean level only; "
+                 "its smooth and drivable are not assessed, not zero).")
     doc.h(2, "Findings")
     md_findings = findings_markdown(found)
     general = [f.text for f in found if f.family is None and f.topic != "paper"]

@@ -14,7 +14,7 @@ from matplotlib.figure import Figure
 from jaxik.stats import RELAY_AXES, wilson
 from jaxik.table import column_label
 
-from jaxik.stats import DRIVE_SLACK, derived_columns
+from jaxik.stats import DRIVE_SLACK, assessed_levels, derived_columns
 
 from ._analysis import (RATE_NAMES, RATE_TITLES, best_setting, fmt_ci_short, fmt_param, levels,
                         matched_fixed, reference_settings)
@@ -248,9 +248,13 @@ def level_curves(runs: pd.DataFrame, summ: pd.DataFrame) -> list[FigureOut]:
             color = COLORS["fixed"] if r["method"] == "fixed" else (
                 shades[i % 3] if r["method"] == "relay" else COLORS.get(r["method"], "#555555"))
             label = f"{r['label']} (n={n})"
-            axes[0].plot(rev, [(clean & (rr <= x)).mean() for x in rev], color=color, label=label)
-            axes[1].plot(slack, [(smooth & (sp <= 1 + x) & (cmax <= ctol)).mean() for x in slack], color=color)
-            axes[2].plot(tol, [(smooth & (sp <= 1 + DRIVE_SLACK) & (cmax <= x)).mean() for x in tol], color=color)
+            # A level the method does not assess (the oracle's smooth, drivable) is no curve at all.
+            assessed = assessed_levels(r["method"])
+            if "smooth" in assessed:
+                axes[0].plot(rev, [(clean & (rr <= x)).mean() for x in rev], color=color, label=label)
+            if "drivable" in assessed:
+                axes[1].plot(slack, [(smooth & (sp <= 1 + x) & (cmax <= ctol)).mean() for x in slack], color=color)
+                axes[2].plot(tol, [(smooth & (sp <= 1 + DRIVE_SLACK) & (cmax <= x)).mean() for x in tol], color=color)
         d_rev = float(runs["max_reversal_rate"].iloc[0])
         d_tol = float(runs["contour_tol"].iloc[0])
         for ax, x0, xl, title in ((axes[0], d_rev, "max_reversal_rate (1/s)", "smooth"),
@@ -264,7 +268,8 @@ def level_curves(runs: pd.DataFrame, summ: pd.DataFrame) -> list[FigureOut]:
             ax.tick_params(labelsize=7)
         axes[0].set_xscale("log")
         axes[2].set_xscale("log")
-        axes[0].legend(fontsize=6, loc="lower right")
+        if axes[0].get_legend_handles_labels()[0]:  # none when only the oracle (no smooth level) is drawn
+            axes[0].legend(fontsize=6, loc="lower right")
         fig.suptitle(f"Levels against their thresholds — {fam} (dashed: the sweep's value)", fontsize=9)
         figs.append(FigureOut(f"level_curves_{_slug(fam)}", f"Levels against their thresholds ({fam})",
                               "The rate of runs that reach the level if its threshold were x, the other thresholds "

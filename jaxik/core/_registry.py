@@ -34,6 +34,11 @@ A :class:`Method` is one registry entry. The contract:
   (whichever methods a chunk holds, so part files concatenate): text columns are
   strings (missing: null), the others floats of the run's dtype (a bool is 1.0 / 0.0).
 
+- ``levels``: the success levels of :data:`LEVELS` the method assesses (default all). A
+  level it does not assess is "not assessed", never a zero: its rate and interval are NaN
+  in :func:`jaxik.stats.summarize` and print as "–" in the CLI table, the report and the
+  recording (the oracle: ``("completed", "clean")``; its smooth and drivable columns hold
+  False only because a bool column has no NaN).
 - ``stages`` (optional, a step's): its update split into :class:`Stages`, so that the
   batch kernel may skip work no row of a tile needs (the relay's J± probes).
 
@@ -54,6 +59,11 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from jaxik.core._schema import specs
+
+
+# The success levels, weakest first; each is the previous one and more
+# (jaxik.engine._metrics.finalize computes them; docs/method.md, "Success levels").
+LEVELS = ("completed", "clean", "smooth", "drivable")
 
 
 class Stages(NamedTuple):
@@ -88,8 +98,11 @@ class Method:
     columns: Callable[[dict], dict] | None = None
     text: tuple[str, ...] = ()
     stages: Stages | None = None
+    levels: tuple[str, ...] = LEVELS
 
     def __post_init__(self):
+        if not self.levels or any(lv not in LEVELS for lv in self.levels):
+            raise ValueError(f"method {self.name!r}: levels {self.levels!r} must be some of {LEVELS}")
         step = self.init is not None and self.update is not None
         if step == (self.solve is not None):
             raise ValueError(f"method {self.name!r}: give either init and update (a per-sample step) "

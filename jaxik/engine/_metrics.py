@@ -46,14 +46,15 @@ from jaxik.core import _fastmath as fm
 from jaxik.core._program import STOP_NONE, GeneratorOutput
 from jaxik.core._kinematics import fk
 from jaxik.core._params import ArmParams, DriveParams, MetricParams, cast_floats
+from jaxik.core._registry import LEVELS  # noqa: F401 - the success levels, declared beside Method.levels
 
 # A program speed within 0.1 % of its drive limit counts as within it: Δq/dt carries the
 # rounding of q (float32: ~5e-5 relative for Δq7 at |q7| ~ 3 m), so a relay set to exactly
 # v7_max must not read as over it; 0.1 % is far below any excess a drive would notice.
 DRIVE_SLACK = 1e-3
 
-# The success levels, weakest first; each is the previous one and more (finalize).
-LEVELS = ("completed", "clean", "smooth", "drivable")
+# LEVELS (imported above): the success levels, weakest first; each is the previous one and
+# more (finalize). Declared beside the method registry: a method says which it assesses.
 
 
 class MetricState(NamedTuple):

@@ -142,8 +142,9 @@ def _solve_rows(paths: Path, settings: Settings, steps: int, dt, *, half: int):
     construction). Everything that depends on which optimal plan is taken is
     :data:`UNKNOWN` by the field's dtype (:func:`_metrics_rows`): NaN (float columns:
     max_J_*, base travel, contour error, ...) or -1 (count columns: reversals, base
-    direction changes and switches); ``smooth`` and ``drivable`` are not assessed and hold
-    False (bool columns have no NaN): read the oracle's rows only through ``feasible``,
+    direction changes and switches); ``smooth`` and ``drivable`` are not assessed
+    (``ORACLE.levels``) and hold False (bool columns have no NaN; the summary's rates of
+    them are NaN, printed "–"): read the oracle's rows only through ``feasible``,
     ``clean`` and ``J_star``, or replay the plan (``jaxik.simulate``).
     """
     refine = settings.params.refine
@@ -189,4 +190,5 @@ ORACLE = Method(
     "The feasibility oracle: a min-max DP over the q7 grid (jaxik.methods._oracle); can any base motion "
     "follow the path cleanly, and at what least peak J (J_star)?",
     params=OracleParams, solve=_solve_rows, prepare=_prepare, update=_replay_update,
-    replay_init=_replay_init, metrics=ORACLE_COLUMNS, columns=_columns, text=("blocking",))
+    replay_init=_replay_init, metrics=ORACLE_COLUMNS, columns=_columns, text=("blocking",),
+    levels=("completed", "clean"))

@@ -25,7 +25,7 @@ import rerun as rr
 from jaxik.batch._table import setting_columns
 from jaxik.engine._metrics import LEVELS
 from jaxik.outputs._rerun_shared import _JOINT_COLORS, SETTING_TIMELINE, _path
-from jaxik.stats._stats import RATES, REALS, wilson
+from jaxik.stats._stats import RATES, REALS, assessed_levels, wilson
 from jaxik.stats._select import RELAY_AXES
 
 HISTOGRAMS = ("base_travel", "contour_max", "jumps")
@@ -87,7 +87,8 @@ def level_rates(summary, runs=None):
     computed, are taken as they are. Only a level the summary lacks (a summary written
     before the levels existed) is counted from the runs table's level column per (family,
     setting), with :func:`jaxik.stats._stats.wilson`'s interval; a level in neither is
-    left out.
+    left out. A level the row's method does not assess is NaN (the summary's, and the
+    count's: :func:`jaxik.stats.assessed_levels`); the settings table prints it "–".
     """
     out = pd.DataFrame(index=summary.index)
     keys = [c for c in ("family", "setting") if c in summary]
@@ -105,7 +106,10 @@ def level_rates(summary, runs=None):
             agg = agg.reindex(idx)
             k, cnt = agg["sum"].to_numpy(np.float64), agg["count"].to_numpy(np.float64)
             lo, hi = wilson(k, cnt)
-            out[f"{lv}_rate"], out[f"{lv}_lo"], out[f"{lv}_hi"] = k / np.maximum(cnt, 1), lo, hi
+            judged = (summary["method"].map({m: lv in assessed_levels(m) for m in summary["method"].unique()})
+                      .to_numpy(bool) if "method" in summary else np.ones(len(summary), bool))
+            out[f"{lv}_rate"], out[f"{lv}_lo"], out[f"{lv}_hi"] = (
+                np.where(judged, v, np.nan) for v in (k / np.maximum(cnt, 1), lo, hi))
             n = cnt if n is None else n
     out["n"] = n if n is not None else np.nan
     return out.reset_index(drop=True)
@@ -139,7 +143,8 @@ def _settings_table(summary, labels: list[str], levels) -> str:
              head, "|" + "---|" * (4 + len(lv))]
     for pos, (k, (_, row), lab) in enumerate(zip(_setting_index(summary), levels.iterrows(), labels)):
         n = int(row["n"]) if np.isfinite(row["n"]) else ""
-        cells = [f"{row[f'{x}_rate']:.3f} [{row[f'{x}_lo']:.3f}, {row[f'{x}_hi']:.3f}]" for x in lv]
+        cells = [f"{row[f'{x}_rate']:.3f} [{row[f'{x}_lo']:.3f}, {row[f'{x}_hi']:.3f}]"
+                 if np.isfinite(row[f"{x}_rate"]) else "–" for x in lv]
         lines.append(f"| {pos} | {k} | {n} | {' | '.join(cells)} | {lab.split(':', 1)[1].strip()} |")
     return "\n".join(lines) + "\n"
 

@@ -4,6 +4,7 @@ the compile cache and the terminal tables of a finished run."""
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import warnings
@@ -150,7 +151,10 @@ def use_compile_cache(cache: str | None) -> None:
 
 
 def _ci(r, name: str) -> str:
-    """``52.2% [49.1, 55.3]`` from a summary row; the upper bound at k = 0 keeps its decimal."""
+    """``52.2% [49.1, 55.3]`` from a summary row; the upper bound at k = 0 keeps its decimal.
+    A level the row's method does not assess (a NaN rate, jaxik.stats.summarize) is "–"."""
+    if math.isnan(getattr(r, name + "_rate")):
+        return "–"
     return f"{getattr(r, name + '_rate'):6.1%} [{getattr(r, name + '_lo'):.1%}, {getattr(r, name + '_hi'):.1%}]"
 
 

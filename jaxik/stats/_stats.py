@@ -7,6 +7,7 @@ import pandas as pd
 
 from jaxik.engine._metrics import DRIVE_SLACK, LEVELS  # noqa: F401 - re-exported by jaxik.stats
 from jaxik.batch._table import setting_columns
+from jaxik.methods import get as _method, names as _method_names
 
 Z95 = 1.959963984540054
 
@@ -34,6 +35,12 @@ JOINTS6 = tuple(f"q{i}" for i in range(1, 7))
 SPREADS = (*(f"reversal_rate_{j}" for j in JOINTS6), "reversal_rate_max", "base_switch_rate",
            "speed_ratio", "speed_ratio_q7")
 SPREAD_STATS = ("mean", "p95", "max")
+
+
+def assessed_levels(method) -> tuple[str, ...]:
+    """The success levels ``method`` (a name) assesses: its registry entry's ``levels``
+    (jaxik.core._registry.Method); every level for a name the registry does not hold."""
+    return _method(method).levels if isinstance(method, str) and method in _method_names() else LEVELS
 
 
 def derived_columns(runs: pd.DataFrame) -> pd.DataFrame:
@@ -102,7 +109,9 @@ def summarize(runs: pd.DataFrame, by=("setting",)) -> pd.DataFrame:
     ``M_mean``, ``M_mean_lo``, ``M_mean_hi``, ``M_median``, ``M_p95``, ``M_max``; for each
     spread ``S`` of :data:`SPREADS` present: ``S_mean``, ``S_p95``, ``S_max``. The rates
     are fractions of ``n`` (the denominator), the levels included (completed, clean,
-    smooth, drivable, when the table has them).
+    smooth, drivable, when the table has them). A level the group's method does not assess
+    (:func:`assessed_levels`: the oracle's smooth and drivable) has NaN rate, lo and hi,
+    never a zero; ``n`` still counts the rows.
     """
     by = list(by)
     runs = derived_columns(runs)
@@ -117,7 +126,12 @@ def summarize(runs: pd.DataFrame, by=("setting",)) -> pd.DataFrame:
                 row[col] = g[col].iloc[0]
         n = len(g)
         row["n"] = n
+        methods = g["method"].unique() if "method" in g else ()
+        unassessed = {lv for lv in LEVELS if any(lv not in assessed_levels(m) for m in methods)}
         for col, name in rates.items():
+            if col in unassessed:
+                row[f"{name}_rate"] = row[f"{name}_lo"] = row[f"{name}_hi"] = np.nan
+                continue
             k = int(g[col].sum())
             lo, hi = wilson(k, n)
             row[f"{name}_rate"] = k / n
