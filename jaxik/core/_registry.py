@@ -38,6 +38,11 @@ A :class:`Method` is one registry entry. The contract:
   per step of one row of the (stacked) settings ``table`` of its group; the run's size
   estimate counts them (:func:`jaxik.runs._size.check_plan`: the oracle's grid grows as
   ``q7_max / (q7_dot·dt/refine)``).
+- ``levels``: the success levels of :data:`LEVELS` the method assesses (default all). A
+  level it does not assess is "not assessed", never a zero: its rate and interval are NaN
+  in :func:`jaxik.stats.summarize` and print as "–" in the CLI table, the report and the
+  recording (the oracle: ``("completed", "clean")``; its smooth and drivable columns hold
+  False only because a bool column has no NaN).
 - ``stages`` (optional, a step's): its update split into :class:`Stages`, so that the
   batch kernel may skip work no row of a tile needs (the relay's J± probes).
 
@@ -58,6 +63,11 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 from jaxik.core._schema import specs
+
+
+# The success levels, weakest first; each is the previous one and more
+# (jaxik.engine._metrics.finalize computes them; docs/method.md, "Success levels").
+LEVELS = ("completed", "clean", "smooth", "drivable")
 
 
 class Stages(NamedTuple):
@@ -93,8 +103,11 @@ class Method:
     text: tuple[str, ...] = ()
     stages: Stages | None = None
     grid: Callable[[Any, float], int] | None = None
+    levels: tuple[str, ...] = LEVELS
 
     def __post_init__(self):
+        if not self.levels or any(lv not in LEVELS for lv in self.levels):
+            raise ValueError(f"method {self.name!r}: levels {self.levels!r} must be some of {LEVELS}")
         step = self.init is not None and self.update is not None
         if step == (self.solve is not None):
             raise ValueError(f"method {self.name!r}: give either init and update (a per-sample step) "
