@@ -63,6 +63,9 @@ class OracleResult(NamedTuple):
     blocking: str  # BLOCKING name ("none" where feasible)
     blocking_step: int
     cells_evaluated: int
+    drive_feasible: bool = False  # feasible within the drives' rate limits too (jaxik.methods._oracle_dp)
+    drive_progress: float = 0.0
+    drive_J_star: float = float("inf")
 
 
 def oracle(traj: Trajectory, settings: Settings | None = None, *, refine: int | None = None,
@@ -73,7 +76,9 @@ def oracle(traj: Trajectory, settings: Settings | None = None, *, refine: int | 
     ``.indicators`` and ``settings.metric.jump_speed``; ``refine`` is
     :attr:`OracleParams.oracle_refine` (default: ``settings.params``' where the setting's
     method is ``oracle``, else 1). Returns feasibility, progress, ``J_star`` and a plan
-    ``q7`` (T,) achieving ``J_star`` (the best prefix if infeasible, NaN after it).
+    ``q7`` (T,) achieving ``J_star`` (the best prefix if infeasible, NaN after it), and
+    the same three at the drive-limited level (``drive_feasible``, ``drive_progress``,
+    ``drive_J_star``: every transition also within ``settings.drive``'s rate limits; no plan).
     """
     settings = Settings() if settings is None else settings
     check_type("traj", traj, Trajectory)
@@ -94,13 +99,15 @@ def oracle(traj: Trajectory, settings: Settings | None = None, *, refine: int | 
     return OracleResult(
         feasible=bool(s.feasible), progress=float(s.progress), J_star=float(s.J_star),
         q7=np.asarray(plan), blocking=BLOCKING[int(s.blocking)], blocking_step=int(s.blocking_step),
-        cells_evaluated=int(s.cells_evaluated),
+        cells_evaluated=int(s.cells_evaluated), drive_feasible=bool(s.drive_feasible),
+        drive_progress=float(s.drive_progress), drive_J_star=float(s.drive_J_star),
     )
 
 
 # ---------------------------------------------------------------- the registry entry
 # Columns the oracle adds to the runs table (NaN / None on rows of other methods).
-ORACLE_COLUMNS = ("feasible", "oracle_progress", "J_star", "blocking", "blocking_step")
+ORACLE_COLUMNS = ("feasible", "oracle_progress", "J_star", "blocking", "blocking_step", "drive_feasible",
+                  "drive_progress", "drive_J_star")
 
 
 def _prepare(table: Settings, dt: float) -> dict:
@@ -164,7 +171,9 @@ def _solve_rows(paths: Path, settings: Settings, steps: int, dt, *, half: int):
     # In the runs table: feasible 1.0 / 0.0 and blocking_step a float (-1 where feasible),
     # NaN on rows of other methods (jaxik.core._registry: extra columns are floats or text).
     extras = {"feasible": f, "oracle_progress": summ.progress, "J_star": summ.J_star,
-              "blocking": summ.blocking, "blocking_step": summ.blocking_step}
+              "blocking": summ.blocking, "blocking_step": summ.blocking_step,
+              "drive_feasible": summ.drive_feasible, "drive_progress": summ.drive_progress,
+              "drive_J_star": summ.drive_J_star}
     return m, extras
 
 

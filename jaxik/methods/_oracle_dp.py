@@ -17,6 +17,14 @@ Definition (issue 9, section 1), followed exactly for the defaults:
   the last step that some clean sequence reaches; ``J_star``: the min over clean
   sequences of the peak over the run of ``J`` (the enabled indicators' max, the
   generator's ``J_total``), by a min-max dynamic programme, ``+inf`` if infeasible.
+- ``drive_feasible`` (issue 18, item 2): the same on the same grid with the drives' rate
+  limits on every transition too: ``|Δq_i|/dt <= ω_i,max`` (i = 1..6) and
+  ``|Δq7|/dt <= v7_max``, each up to :data:`jaxik.engine._metrics.DRIVE_SLACK` as the
+  drivable level judges them; ``drive_progress`` and ``drive_J_star`` likewise. It is the
+  drivable level without its reversal-rate and contour criteria (no plan-free bound can
+  check those), so *relay drivable ⇒ drive_feasible* (on the grid) and *drive_feasible ⇒
+  feasible*. Its value table ``VD`` runs in the same pass, on the same cells and IK: its
+  transitions are a subset of the clean ones, so its alive cells lie inside the clean band.
 - ``blocking`` (where infeasible): at the first step where no clean sequence survives,
   the constraint that stopped the candidate that got furthest. Candidates are the cells
   within ``m`` of a cell alive at the step before; each is checked in the order
@@ -55,6 +63,7 @@ from jaxtyping import Array, Bool, Float, Int
 from jaxik.core._params import Settings, cast_floats
 from jaxik.core._program import Pose, probe
 from jaxik.core._trajectory import Trajectory
+from jaxik.engine._metrics import DRIVE_SLACK
 from jaxik.paths._geometry import Path, arc_length_at, evaluate
 
 # Blocking codes: 0 none (feasible), 1 reach, 2..7 the limit of q1..q6, 8 jump, 9 q7 limit.
@@ -74,6 +83,9 @@ class OracleSummary(NamedTuple):
     blocking_step: Int[Array, "*b"]  # first step with no clean sequence, -1 where feasible
     last_step: Int[Array, "*b"]  # last step some clean sequence reaches, -1 if none
     cells_evaluated: Int[Array, "*b"]  # IK solutions computed (work done after pruning)
+    drive_feasible: Bool[Array, "*b"]  # feasible within the drives' rate limits too
+    drive_progress: Float[Array, "*b"]
+    drive_J_star: Float[Array, "*b"]  # +inf if not drive_feasible
 
 
 # ---------------------------------------------------------------- grid
@@ -101,6 +113,8 @@ class _Carry(NamedTuple):
     blocking: Int[Array, ""]
     blocking_step: Int[Array, ""]
     work: Int[Array, ""]
+    VD: Float[Array, "C"]  # the value table of the drive-limited sequences (padded like V)
+    d_last_step: Int[Array, ""]
 
 
 def _step(carry: _Carry, pose: Pose, k, settings: Settings, h, n, dt, *, half: int, refine: int, block: int):
@@ -121,9 +135,11 @@ def _step(carry: _Carry, pose: Pose, k, settings: Settings, h, n, dt, *, half: i
     jump_speed = settings.metric.jump_speed
     arm, gen = settings.arm, settings.gen
     iota = jnp.arange(B, dtype=jnp.int32)
+    omega = settings.drive.omega_max * (1 + DRIVE_SLACK)
+    v7 = settings.drive.v7_max * (1 + DRIVE_SLACK)
 
     def body(b, acc):
-        V_new, Q_new, tier_best, ratio_best, joint_best = acc
+        V_new, Q_new, tier_best, ratio_best, joint_best, VD_new = acc
         s = jnp.minimum(cand_lo + b * B, cells - B).astype(jnp.int32)
         z = jnp.zeros((), jnp.int32)
         i = s + iota
@@ -136,19 +152,29 @@ def _step(carry: _Carry, pose: Pose, k, settings: Settings, h, n, dt, *, half: i
         q7_ok = (jnp.abs(j) <= n) & ~(jnp.abs(q7) / arm.q7_max >= 1)
         Vw = jax.lax.dynamic_slice(V, (s,), (B + 2 * m,))
         Qw = jax.lax.dynamic_slice(carry.Q, (s, z), (B + 2 * m, 6))
+        VDw = jax.lax.dynamic_slice(carry.VD, (s,), (B + 2 * m,))
         best = jnp.full(B, inf)
+        best_d = jnp.full(B, inf)
         has_pred = jnp.zeros(B, bool)
         for d in range(-m, m + 1):  # static: 2m + 1 shifted views
             Vd, Qd = Vw[m + d:m + d + B], Qw[m + d:m + d + B]
             live = Vd < inf
             if d != 0:
                 live = live & (k > 0)  # step 0 starts at q7 = 0 only
-            jump = jnp.any(jnp.abs(q - Qd) / dt > jump_speed, axis=-1)
+            speed = jnp.abs(q - Qd) / dt
+            jump = jnp.any(speed > jump_speed, axis=-1)
             best = jnp.minimum(best, jnp.where(live & ~jump, Vd, inf))
             has_pred = has_pred | live
+            # The drive-limited table: the same move also within every drive's rate limit.
+            VDd = VDw[m + d:m + d + B]
+            # (step 0 has no step before it: the metrics judge no speed there either)
+            within = (jnp.all(speed <= omega, axis=-1) | (k == 0)) & (abs(d) * h / dt <= v7)
+            live_d = (VDd < inf) & ((k > 0) if d != 0 else True)
+            best_d = jnp.minimum(best_d, jnp.where(live_d & ~jump & within, VDd, inf))
         smooth = best < inf
         clean = exists & ok & limit_ok & q7_ok & smooth
         Vb = jnp.where(clean, jnp.maximum(best, Jt), inf)
+        VDb = jnp.where(clean & (best_d < inf), jnp.maximum(best_d, Jt), inf)
         # How far each candidate got: reach → joint limits → jump → q7 limit → clean.
         tier = jnp.where(~ok, 0, jnp.where(~limit_ok, 1, jnp.where(~smooth, 2, jnp.where(~q7_ok, 3, 4))))
         tier = tier.astype(jnp.int32)
@@ -160,10 +186,12 @@ def _step(carry: _Carry, pose: Pose, k, settings: Settings, h, n, dt, *, half: i
         acc_joint = jnp.where(worst[c] < ratio_best, jnp.argmax(ratio[c]).astype(jnp.int32), joint_best)
         V_new = jax.lax.dynamic_update_slice(V_new, Vb, (s + m,))
         Q_new = jax.lax.dynamic_update_slice(Q_new, q, (s + m, z))
-        return V_new, Q_new, jnp.maximum(tier_best, jnp.max(tier)), acc_ratio, acc_joint
+        VD_new = jax.lax.dynamic_update_slice(VD_new, VDb, (s + m,))
+        return V_new, Q_new, jnp.maximum(tier_best, jnp.max(tier)), acc_ratio, acc_joint, VD_new
 
-    acc0 = (jnp.full_like(V, inf), carry.Q, jnp.asarray(-1, jnp.int32), inf, jnp.asarray(0, jnp.int32))
-    V_new, Q_new, tier, _, joint = jax.lax.fori_loop(0, nb, body, acc0)
+    acc0 = (jnp.full_like(V, inf), carry.Q, jnp.asarray(-1, jnp.int32), inf, jnp.asarray(0, jnp.int32),
+            jnp.full_like(V, inf))
+    V_new, Q_new, tier, _, joint, VD_new = jax.lax.fori_loop(0, nb, body, acc0)
     alive_now = jnp.any(V_new < inf)
     died = any_alive & ~alive_now & (carry.blocking == BLOCK_NONE)
     code = jnp.select([tier <= 0, tier == 1, tier == 2], [BLOCK_REACH, 2 + joint, BLOCK_JUMP], BLOCK_Q7_LIMIT)
@@ -173,6 +201,7 @@ def _step(carry: _Carry, pose: Pose, k, settings: Settings, h, n, dt, *, half: i
         blocking=jnp.where(died, code, carry.blocking).astype(jnp.int32),
         blocking_step=jnp.where(died, k, carry.blocking_step).astype(jnp.int32),
         work=(carry.work + nb * B).astype(jnp.int32),
+        VD=VD_new, d_last_step=jnp.where(jnp.any(VD_new < inf), k, carry.d_last_step).astype(jnp.int32),
     )
 
 
@@ -182,7 +211,7 @@ def _init(dtype, half: int, refine: int, block: int) -> _Carry:
     Q = jnp.full((cells + 2 * refine, 6), jnp.nan, dtype)
     m1 = jnp.asarray(-1, jnp.int32)
     return _Carry(V=V, Q=Q, last_step=m1, blocking=jnp.asarray(BLOCK_NONE, jnp.int32),
-                  blocking_step=m1, work=jnp.asarray(0, jnp.int32))
+                  blocking_step=m1, work=jnp.asarray(0, jnp.int32), VD=V, d_last_step=m1)
 
 
 def _solve(pose_at, steps: int, settings: Settings, dt, dtype, *, half, refine, block, keep=False):
@@ -200,16 +229,23 @@ def _solve(pose_at, steps: int, settings: Settings, dt, dtype, *, half, refine, 
     carry, hist = jax.lax.scan(body, _init(dtype, half, refine, block), jnp.arange(steps, dtype=jnp.int32))
     J_star = jnp.min(carry.V)
     feasible = carry.last_step == steps - 1
+    d_feasible = carry.d_last_step == steps - 1
     _, s_end = pose_at(jnp.asarray(steps - 1, jnp.int32))
-    _, s_last = pose_at(jnp.maximum(carry.last_step, 0))
-    # The metrics' progress: s at the last step done over s at the end (1 for a still path).
-    prog = jnp.where(s_end > 0, s_last / jnp.where(s_end > 0, s_end, 1), 1.0)
-    prog = jnp.where(carry.last_step >= 0, jnp.clip(prog, 0, 1), 0.0).astype(dtype)
+
+    def progress(last):
+        # The metrics' progress: s at the last step done over s at the end (1 for a still path).
+        _, s_last = pose_at(jnp.maximum(last, 0))
+        prog = jnp.where(s_end > 0, s_last / jnp.where(s_end > 0, s_end, 1), 1.0)
+        return jnp.where(last >= 0, jnp.clip(prog, 0, 1), 0.0).astype(dtype)
+
     summary = OracleSummary(
-        feasible=feasible, progress=prog, J_star=jnp.where(feasible, J_star, jnp.inf).astype(dtype),
+        feasible=feasible, progress=progress(carry.last_step),
+        J_star=jnp.where(feasible, J_star, jnp.inf).astype(dtype),
         blocking=jnp.where(feasible, BLOCK_NONE, carry.blocking),
         blocking_step=jnp.where(feasible, -1, carry.blocking_step),
         last_step=carry.last_step, cells_evaluated=carry.work,
+        drive_feasible=d_feasible, drive_progress=progress(carry.d_last_step),
+        drive_J_star=jnp.where(d_feasible, jnp.min(carry.VD), jnp.inf).astype(dtype),
     )
     return summary, hist
 
