@@ -214,13 +214,17 @@ def test_killed_process_chunks_are_redone_on_resume(box):
     assert not (out / "runs.parquet").exists()
     parts = sorted(p.name for p in (out / "parts").glob("*.parquet"))
     assert parts == [f"seed_like-{c:05d}.parquet" for c in (0, 2, 4)]  # process 0's share, complete
+    # A part whose manifest entry process 0 had not written when the runtime stopped it (a
+    # loaded machine can stop it between the two) is recomputed on resume, by design.
+    unrecorded = [c for c in (0, 2, 4) if not (out / "parts" / "manifest" / f"seed_like-{c:05d}.parquet.json").is_file()]
     # A half-written part of a killed process is never taken for a finished one.
     (out / "parts" / "seed_like-00001.parquet.tmp").write_bytes(b"PAR1 truncated")
 
     # Resumed by one process (any number will do: the missing chunks are shared out anew).
     r = cli(box, "--resume", out)
     assert r.returncode == 0, r.stderr
-    assert json.loads((out / "meta.json").read_text())["computed_chunks"] == 2  # chunks 1 and 3 only
+    # Chunks 1 and 3, and any of process 0's that lacked its manifest entry.
+    assert json.loads((out / "meta.json").read_text())["computed_chunks"] == 2 + len(unrecorded), r.stderr
     runs = pd.read_parquet(out / "runs.parquet")
     assert not runs.duplicated(["family", "trajectory", "setting"]).any()
     pd.testing.assert_frame_equal(runs, box["runs"], check_exact=True)
@@ -242,6 +246,8 @@ def test_bad_input_is_refused_with_exit_code_2_and_nothing_overwritten(box, main
     running = {
         "unreachable": cli(box, "--out", root / "unreachable", "--coordinator", f"127.0.0.1:{dead_port}",
                            "--num-processes", 2, "--process-id", 1, "--connect-timeout", 3, **pipes),
+        # A fresh process: the platform is chosen before JAX's backends start.
+        "gpu": cli(box, "--out", root / "gpu", "--device", "gpu", **pipes),
     }
     mismatched = multi(box, 2, "--out", victim, "--force", sweeps=[box["sweep"], box["other"]])
     quick = {
@@ -250,7 +256,6 @@ def test_bad_input_is_refused_with_exit_code_2_and_nothing_overwritten(box, main
                         "--process-id", -1),
         "no_out": ("--coordinator", "127.0.0.1:1", "--num-processes", 2, "--process-id", 0),
         "other_sweep_resume": ("--resume", victim),
-        "gpu": ("--out", root / "gpu", "--device", "gpu"),
     }
     res = {}
     for key, args in quick.items():
