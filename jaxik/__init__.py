@@ -59,8 +59,6 @@ __all__ = [
 ]
 
 
-
-
 def __getattr__(name):
     # ``jaxik.schema`` is imported on first use, so that ``python -m jaxik.schema`` (which
     # writes docs/settings.md) runs it as a fresh module.

@@ -198,8 +198,6 @@ def _extra_column(n: int, pieces: list, dtype_name: str, text: bool):
     return out
 
 
-
-
 def iter_batch(
     family="seed_like",
     n_paths: int = 256,
