@@ -111,11 +111,12 @@ def make_plan(n_paths: int, n_set: int, chunk_size: int) -> BatchPlan:
     return BatchPlan(n_paths, n_set, max(1, min(chunk_size, n_paths * n_set)))
 
 
-def validate(n_paths, steps, dt, chunk_size, unroll=DEFAULT_UNROLL):
+def validate(n_paths, steps, dt, chunk_size, unroll=DEFAULT_UNROLL, dtype_name: str | None = None):
     """The batch engine's run arguments, checked by the run-level keys' declarations
-    (``n_paths`` is ``trajectories``); ``unroll`` an integer >= 1 (``ValueError``)."""
+    (``n_paths`` is ``trajectories``; with ``dtype_name``, ``dt`` as the kernel computes
+    with it: refused if it rounds to 0 or inf there); ``unroll`` an integer >= 1 (``ValueError``)."""
     check_run_value("n_paths", "trajectories", n_paths)
-    check_time(steps, dt)
+    check_time(steps, dt, dtype_name)
     check_run_value("chunk_size", "chunk_size", chunk_size)
     if isinstance(unroll, bool) or not isinstance(unroll, (int, np.integer)) or unroll < 1:
         raise ValueError(f"unroll = {unroll!r}: must be an integer >= 1 (time steps per loop iteration)")
@@ -220,11 +221,10 @@ def iter_batch(
     """
     fam = resolve_family(family)
     # The kernel takes the seed as uint32 and the ids as int32: the declarations' ranges.
-    validate(n_paths, steps, dt, chunk_size, unroll)
+    dtype_name = resolve_dtype(dtype)
+    validate(n_paths, steps, dt, chunk_size, unroll, dtype_name)
     seed = check_run_value("seed", "seed", seed)
     hold = hold_seconds(hold)
-    dtype_name = resolve_dtype(dtype)
-    check_time(steps, dt, dtype_name)  # the kernel's dt: refused if it rounds to 0 or inf in the dtype
     devices = check_devices(devices)
     if devices is None:
         use_host_devices()
