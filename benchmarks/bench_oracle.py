@@ -3,6 +3,17 @@
     python benchmarks/bench_oracle.py                       # 512 seed_like paths x 3001 steps, default grid
     python benchmarks/bench_oracle.py --paths 32            # smaller run (extrapolate linearly in paths)
     python benchmarks/bench_oracle.py --step-cost           # relay vs gradient step, CPU-µs per traj-step
+    python benchmarks/bench_oracle.py --ratio --paths 256 --baseline /work/main
+                                  # issue 18's measure: oracle / relay through run_batch, one process
+    python benchmarks/bench_oracle.py --profile             # the oracle kernel's time by XLA kernel (thunk)
+
+``--ratio``: the relay and the oracle through ``jaxik.run_batch`` (seed_like, default
+settings, float32, every step run: no hold; host devices), warm, in interleaved rounds
+of one process, median and best of each and the ratio of the medians; with
+``--baseline ROOT`` also the oracle kernel alone (``oracle_batch`` sharded like the
+engine) of this tree and of ROOT's ``jaxik/methods/_oracle_dp.py`` (loaded by path, on
+this tree's other modules), with each one's compile time. Prints one JSON line.
+Results and what was tried: benchmarks/README.md, "The oracle".
 
 Rows (paths) are sharded over one CPU device per core with ``shard_map``; inside a device
 they run one after another (``lax.map``), each with its own pruned band. "cells" is the
@@ -60,6 +71,10 @@ def main():
     ap.add_argument("--block", type=int, default=_oracle_dp.DEFAULT_BLOCK)
     ap.add_argument("--batch-size", type=int, default=None, help="rows vmapped together inside lax.map")
     ap.add_argument("--step-cost", action="store_true", help="time the relay and gradient steps instead")
+    ap.add_argument("--ratio", action="store_true", help="oracle / relay through run_batch, interleaved rounds")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--baseline", default=None, help="a checkout whose oracle kernel is timed alongside (--ratio)")
+    ap.add_argument("--profile", action="store_true", help="the kernel's time by XLA thunk, 2 paths x 600 steps")
     ap.add_argument("--legacy-fusion", action="store_true",
                     help="XLA_FLAGS=--xla_cpu_use_fusion_emitters=false (read when the backend starts)")
     args = ap.parse_args()
@@ -67,6 +82,10 @@ def main():
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false").strip()
     if args.step_cost:
         return step_cost()
+    if args.ratio:
+        return ratio(args.paths, args.steps, args.dt, args.rounds, args.baseline)
+    if args.profile:
+        return profile()
 
     devices = jax.local_devices()
     n_dev = len(devices)
@@ -143,6 +162,85 @@ def step_cost(batch: int = 2048, steps: int = 300, repeats: int = 3):
     res["load_avg"] = os.getloadavg()
     res["xla_flags"] = os.environ.get("XLA_FLAGS", "")
     print(json.dumps(res))
+
+
+def _sharded_kernel(mod, paths, table, steps, dt, half):
+    """``mod.oracle_batch`` on the host devices like the engine's kernel: (run, compile s)."""
+    mesh = jax.sharding.Mesh(np.asarray(jax.local_devices()), ("rows",))
+    fn = jax.jit(jax.shard_map(lambda p, s: mod.oracle_batch(p, s, steps, dt, half=half), mesh=mesh,
+                               in_specs=(P("rows"), P("rows")), out_specs=P("rows"), check_vma=False))
+    t0 = time.perf_counter()
+    compiled = fn.lower(paths, table).compile()
+    return (lambda: jax.block_until_ready(compiled(paths, table))), time.perf_counter() - t0
+
+
+def ratio(n: int, steps: int, dt: float, rounds: int, baseline: str | None):
+    import importlib.util
+
+    settings = {"relay": jaxik.Settings(), "oracle": jaxik.Settings(method="oracle")}
+    cases = {k: (lambda st=st: jaxik.run_batch("seed_like", n, st, steps=steps, dt=dt, chunk_size=n))
+             for k, st in settings.items()}
+    compile_s = {}
+    if baseline:
+        spec = importlib.util.spec_from_file_location("baseline_oracle_dp",
+                                                      os.path.join(baseline, "jaxik/methods/_oracle_dp.py"))
+        base = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(base)
+        paths = jax.tree.map(jnp.asarray, jaxik.sample_family(family_from_name("seed_like"), 0, np.arange(n)))
+        table = jaxik.stack_settings([jaxik.Settings()] * n)
+        half = _oracle_dp.half_width(0.3, 3.0, dt, 1)
+        for name, mod in (("kernel", _oracle_dp), ("baseline kernel", base)):
+            cases[name], compile_s[name] = _sharded_kernel(mod, paths, table, steps, dt, half)
+    first = {}
+    for k, fn in cases.items():
+        t0 = time.perf_counter()
+        fn()
+        first[k] = round(time.perf_counter() - t0, 2)
+    times = {k: [] for k in cases}
+    for _ in range(rounds):
+        for k, fn in cases.items():
+            t0 = time.perf_counter()
+            fn()
+            times[k].append(time.perf_counter() - t0)
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    print(json.dumps({
+        "paths": n, "steps": steps, "rounds": rounds, "devices": len(jax.local_devices()),
+        "median_s": {k: round(v, 3) for k, v in med.items()},
+        "best_s": {k: round(min(v), 3) for k, v in times.items()},
+        "over_relay": {k: round(v / med["relay"], 1) for k, v in med.items() if k != "relay"},
+        "first_call_s": first, "kernel_compile_s": {k: round(v, 2) for k, v in compile_s.items()},
+        "load_avg": os.getloadavg(),
+    }))
+
+
+def profile(n: int = 2, steps: int = 600):
+    """The oracle kernel's time by XLA CPU thunk (jax.profiler), one device: where a step goes."""
+    import collections
+    import glob
+    import gzip
+    import tempfile
+
+    paths = jax.tree.map(jnp.asarray, jaxik.sample_family(family_from_name("seed_like"), 0, np.arange(1, 1 + n)))
+    table = jaxik.stack_settings([jaxik.Settings()] * n)
+    half = _oracle_dp.half_width(0.3, 3.0, 0.01, 1)
+    fn = jax.jit(lambda p, s: _oracle_dp.oracle_batch(p, s, steps, 0.01, half=half))
+    jax.block_until_ready(fn(paths, table))
+    with tempfile.TemporaryDirectory() as d:
+        with jax.profiler.trace(d, create_perfetto_trace=True):
+            jax.block_until_ready(fn(paths, table))
+        events = json.load(gzip.open(glob.glob(d + "/**/*perfetto_trace.json.gz", recursive=True)[0]))
+    events = events["traceEvents"] if isinstance(events, dict) else events
+    total, count = collections.Counter(), collections.Counter()
+    for e in events:
+        if e.get("ph") == "X" and not e["name"].startswith(("while", "cond", "$", "Thunk", "Pjit", "Common", "end:",
+                                                             "Threadpool")):
+            total[e["name"]] += e.get("dur", 0)
+            count[e["name"]] += 1
+    ps = n * steps
+    print(f"{n} paths x {steps} steps: {sum(count.values()) / ps:.1f} kernels and "
+          f"{sum(total.values()) / ps:.1f} us of kernel time per path-step; top kernels:")
+    for k, v in total.most_common(15):
+        print(f"  {v / ps:7.2f} us/step  {count[k] / ps:5.2f} calls/step  {v / count[k]:6.2f} us/call  {k}")
 
 
 if __name__ == "__main__":

@@ -13,7 +13,8 @@ import jaxik
 from jaxik.methods import _oracle
 from jaxik.batch._replay import plan_run
 from jaxik.methods._relay import probe
-from jaxik.core._params import ArmParams, GeneratorParams, MetricParams, Settings
+from jaxik.core._params import ArmParams, DriveParams, GeneratorParams, MetricParams, Settings
+from jaxik.engine._metrics import DRIVE_SLACK
 
 A0, B0 = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
 
@@ -141,3 +142,104 @@ def test_replayed_plan_is_clean_with_peak_J_star(paper_oracle):
 # Soundness on random batches (relay clean => oracle feasible, J_star <= the relay's peak J)
 # and the single-trajectory entry against the batch kernel: tests/test_methods_batch.py,
 # on the rows of jaxik.run_batch itself.
+
+
+@jax.jit
+def _probe_rows(r, a, b, q7, settings):
+    """``probe`` at every (step, cell) of a stretch of steps: q (K, C, 6), ok, Jt (K, C)."""
+    q, ok, _, Jt = jax.vmap(lambda r, a, b: jax.vmap(lambda x: probe(jaxik.Pose(r, a, b), x, settings.arm,
+                                                                      settings.gen))(q7))(r, a, b)
+    return q, ok, Jt
+
+
+def _numpy_dp(traj, settings, chunk=500):
+    """The oracle's definition (jaxik.methods._oracle_dp, m = 1) as a plain NumPy DP on
+    ``probe``'s numbers at every cell of the grid (and one guard cell each side), each step
+    over the cells within one of the alive ones (no other can be alive or a candidate):
+    (feasible, J_star, blocking, blocking_step, drive_feasible, drive_J_star)."""
+    dt = float(traj.t[1] - traj.t[0])
+    f = np.asarray(traj.r).dtype.type
+    h = f(settings.gen.q7_dot * dt)
+    N = int(np.ceil(np.float64(settings.arm.q7_max) / np.float64(h))) - 1
+    js = np.arange(-N - 1, N + 2)
+    q7 = js.astype(f) * h
+    qmax = np.asarray(settings.arm.q_max, f)
+    omega = np.asarray(settings.drive.omega_max, f) * (1 + DRIVE_SLACK)
+    v7_ok = h / f(dt) <= f(settings.drive.v7_max) * (1 + DRIVE_SLACK)
+    exists, q7_ok = np.abs(js) <= N + 1, (np.abs(js) <= N) & ~(np.abs(q7) / f(settings.arm.q7_max) >= 1)
+    C, T = len(js), traj.t.shape[0]
+    V = np.where(js == 0, -np.inf, np.inf).astype(f)
+    VD, Q = V.copy(), np.full((C, 6), np.nan, f)
+    last = d_last = -1
+    blocking, blocking_step = 0, -1
+    for k0 in range(0, T, chunk):
+        sl = np.minimum(np.arange(k0, k0 + chunk), T - 1)  # one shape: one compile
+        qs, oks, Jts = (np.asarray(x) for x in _probe_rows(traj.r[sl], traj.a[sl], traj.b[sl], jnp.asarray(q7),
+                                                             settings))
+        for t in range(min(chunk, T - k0)):
+            k, alive = k0 + t, np.flatnonzero(V < np.inf)
+            if alive.size == 0:
+                break
+            c = np.arange(max(alive[0] - 1, 0), min(alive[-1] + 2, C))  # the band and one each side
+            q, ok, Jt = qs[t, c], oks[t, c], Jts[t, c]
+            ratio = np.abs(q) / qmax
+            limit_ok = np.all(ratio < 1, -1)
+            best, best_d, has_pred = np.full(len(c), np.inf, f), np.full(len(c), np.inf, f), np.zeros(len(c), bool)
+            for d in ((0,) if k == 0 else (-1, 0, 1)):
+                src = c + d
+                inside = (src >= 0) & (src < C)
+                src = np.clip(src, 0, C - 1)
+                Vd, VDd = np.where(inside, V[src], np.inf), np.where(inside, VD[src], np.inf)
+                with np.errstate(invalid="ignore"):
+                    speed = np.abs(q - Q[src]) / f(dt)
+                    jump = np.any(speed > f(settings.metric.jump_speed), -1)
+                    within = (np.all(speed <= omega, -1) | (k == 0)) & (v7_ok or d == 0)
+                best = np.minimum(best, np.where((Vd < np.inf) & ~jump, Vd, np.inf))
+                best_d = np.minimum(best_d, np.where((VDd < np.inf) & ~jump & within, VDd, np.inf))
+                has_pred |= Vd < np.inf
+            smooth = best < np.inf
+            clean = exists[c] & ok & limit_ok & q7_ok[c] & smooth
+            if not clean.any():  # the furthest candidate's check names the blocking constraint
+                cand = exists[c] & has_pred
+                tier = np.where(cand, np.where(~ok, 0, np.where(~limit_ok, 1, np.where(~smooth, 2,
+                                                                                          np.where(~q7_ok[c], 3, 4)))), -1)
+                worst = np.where(cand & (tier == 1), np.max(np.where(np.isnan(ratio), np.inf, ratio), -1), np.inf)
+                top = int(tier.max())
+                blocking = 1 if top <= 0 else 2 + int(np.argmax(ratio[np.argmin(worst)])) if top == 1 else \
+                    8 if top == 2 else 9
+                blocking_step = k
+            V, VD = np.full(C, np.inf, f), np.full(C, np.inf, f)
+            V[c] = np.where(clean, np.maximum(best, Jt), np.inf)
+            VD[c] = np.where(clean & (best_d < np.inf), np.maximum(best_d, Jt), np.inf)
+            Q[c] = q
+            last = k if (V < np.inf).any() else last
+            d_last = k if (VD < np.inf).any() else d_last
+    feasible, d_feasible = last == T - 1, d_last == T - 1
+    return (feasible, float(V.min()) if feasible else np.inf, blocking, blocking_step, d_feasible,
+            float(VD.min()) if d_feasible else np.inf)
+
+
+# The paper's path under settings that make each outcome: feasible; feasible but not within
+# the drives; blocked by a jump; blocked by a joint limit (the oracle's compile is shared).
+DP_CASES = (Settings(), Settings(drive=DriveParams(omega_max=np.full(6, 0.4))),
+            Settings(metric=MetricParams(jump_speed=0.3)), Settings(arm=ArmParams(q_max=np.full(6, 0.9))))
+
+
+def test_oracle_equals_a_numpy_dp_on_probe(paper_oracle):
+    """The kernel (alive-band rounds of probes computed ahead, one buffer) against the
+    definition as a plain NumPy DP on ``probe``'s numbers. The two compile the IK in
+    different XLA fusions, whose float32 rounding differs in the last bits on some cells
+    (XLA CPU lets LLVM contract multiply-adds within a fusion): J_star agrees to a few
+    ulps, every other column exactly (benchmarks/README.md, "The oracle")."""
+    traj = paper_oracle[0]
+    seen = set()
+    for st in DP_CASES:
+        res = paper_oracle[1] if st is DP_CASES[0] else _oracle.oracle(traj, st)
+        f, J, blocking, bstep, df, dJ = _numpy_dp(traj, st)
+        assert (res.feasible, res.drive_feasible, res.blocking, res.blocking_step) == \
+            (f, df, _oracle.BLOCKING[blocking] if not f else "none", bstep if not f else -1)
+        tol = 16 * np.finfo(np.asarray(traj.r).dtype).eps
+        for got, want in ((res.J_star, J), (res.drive_J_star, dJ)):
+            assert got == want or abs(got - want) <= tol * abs(want)
+        seen.add((res.feasible, res.drive_feasible, res.blocking))
+    assert len(seen) == len(DP_CASES)  # each case a different outcome
