@@ -228,9 +228,9 @@ DP_CASES = (Settings(), Settings(drive=DriveParams(omega_max=np.full(6, 0.4))),
 def test_oracle_equals_a_numpy_dp_on_probe(paper_oracle):
     """The kernel (alive-band rounds of probes computed ahead, one buffer) against the
     definition as a plain NumPy DP on ``probe``'s numbers. The two compile the IK in
-    different XLA fusions, whose float32 rounding differs in the last bits on some cells
-    (XLA CPU lets LLVM contract multiply-adds within a fusion): J_star agrees to a few
-    ulps, every other column exactly (benchmarks/README.md, "The oracle")."""
+    different XLA fusions, whose rounding differs in the last bits on some cells:
+    J_star agrees to a few ulps, every other column exactly (benchmarks/README.md,
+    "The oracle")."""
     traj = paper_oracle[0]
     seen = set()
     for st in DP_CASES:

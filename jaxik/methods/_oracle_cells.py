@@ -40,8 +40,8 @@ def _probe_cells(pose: Pose, q7, arm, gen):
     unreachable, ``indicators`` runs unbatched on the (6, B) joints, and ``combine``'s max
     over the enabled indicators is folded row by row (a max is exact in any order), so the
     formulas are probe's, without the (B, 6) stack whose size-6 minor axis XLA does not
-    vectorize. The numbers are probe's up to the last bits in float32 (XLA CPU rounds the
-    IK differently in different fusions: tests/test_oracle.py, the NumPy DP)."""
+    vectorize. The numbers are probe's up to the last bits (XLA CPU rounds the IK
+    differently in different fusions: tests/test_oracle.py, the NumPy DP)."""
     qs, ok = jax.vmap(ik_joints, in_axes=(None, None, None, 0, None))(pose.r, pose.a, pose.b, q7, arm)
     q = tuple(jnp.where(ok, x, jnp.nan) for x in qs)
     J = indicators(jnp.stack(q), pose.r, pose.a, q7, arm)

@@ -41,8 +41,8 @@ cells of the current one, so a round of AHEAD steps computes the probes (the IK 
 indicators of :func:`jaxik.core._program.probe`, as separate scalars) only at the cells
 within AHEAD·m of the alive cells' bounding interval at its start, all AHEAD steps
 together, and each step updates the cells within (t + 1)·m of it; once a path is dead
-no round runs. The probes are probe's formulas in another XLA fusion: in float32 their
-last bits differ on some cells, so ``J_star`` agrees with a DP on probe's own numbers to
+no round runs. The probes are probe's formulas in another XLA fusion: their last bits
+differ on some cells, so ``J_star`` agrees with a DP on probe's own numbers to
 a few ulps and every other column exactly (tests/test_oracle.py; benchmarks/README.md,
 "The oracle").
 
