@@ -1,7 +1,10 @@
+import dataclasses
 import os
 from pathlib import Path
 
 import jax
+import numpy as np
+import pytest
 
 # Two host devices so that sharding is exercised on any CI machine (set before any
 # backend is initialised; the product itself uses one device per core).
@@ -20,3 +23,60 @@ if _cache != "off":
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.3)
 else:
     os.environ["JAXIK_CACHE"] = "off"
+
+import jaxik  # noqa: E402 - after the host devices and the cache are configured
+
+
+# ---------------------------------------------------------------- shared batches
+# One tiny batch of relay, oracle and gradient rows on the same workspace paths, shared
+# by the files that check those methods' rows (test_methods_batch, test_not_assessed):
+# each compiled kernel and the oracle's solve are paid once per test process.
+class MethodsBatch:
+    N, STEPS, DT, SEED = 8, 101, 0.01, 3
+    # A faster tool than the default (1 m/s): the short runs still cross trouble.
+    BASE = jaxik.Settings(tool_speed=1.0)
+    RELAY, ORACLE = BASE, dataclasses.replace(BASE, method="oracle")
+    GRADIENT = dataclasses.replace(BASE, method="gradient", params=jaxik.GradientParams(k=10.0))
+    SETTINGS = [RELAY, ORACLE, GRADIENT]
+
+
+@pytest.fixture(scope="session")
+def methods_batch() -> MethodsBatch:
+    """``MethodsBatch`` with ``runs`` (its ``SETTINGS`` on ``N`` workspace paths) and
+    ``trajs`` (the paths sampled as the rows ran them)."""
+    m = MethodsBatch()
+    m.runs = jaxik.run_batch("workspace", m.N, m.SETTINGS, seed=m.SEED, steps=m.STEPS, dt=m.DT)
+    m.trajs = jaxik.sample_paths("workspace", m.SEED, np.arange(m.N), m.STEPS, m.DT, speed=1.0)
+    return m
+
+
+# ---------------------------------------------------------------- which worker runs what
+# The compiled programs live in each worker process (the persistent cache helps a second
+# worker only once the first has written a program): files that compile the same
+# programs, or share a session fixture, run in one worker (pyproject.toml: --dist
+# loadgroup), and the heaviest groups start first so that the two workers finish
+# together. A file not named here is its own group. Costs: CPU seconds of a cold run.
+GROUPS = {
+    # simulate in float32 on 512- and 3072-step buckets (fixed, relay, gradient): ~90 s
+    "simulate-f32": ("test_reports", "test_rerun_log", "test_paper_scenario", "test_gradient"),
+    # float64 runs of 512 steps through simulate and the batch kernel: ~60 s
+    "simulate-f64": ("test_batch", "test_reference", "test_metrics_history", "test_levels"),
+    # the session's MethodsBatch (relay, oracle, gradient kernels and the oracle's solve): ~45 s
+    "methods-batch": ("test_methods_batch", "test_not_assessed"),
+    # the oracle's small grids in float64: ~40 s
+    "oracle": ("test_oracle", "test_oracle_drive"),
+}
+FIRST = ("simulate-f32", "simulate-f64", "methods-batch", "test_families", "oracle")
+
+
+def _group(item) -> str:
+    stem = Path(str(item.fspath)).stem
+    return next((g for g, files in GROUPS.items() if stem in files), stem)
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(_group(item)))
+    # Stable: within a group, and among the groups not in FIRST, the collection order.
+    rank = {g: i for i, g in enumerate(FIRST)}
+    items.sort(key=lambda it: rank.get(_group(it), len(FIRST)))

@@ -238,13 +238,15 @@ def test_a_run_compiles_each_program_once(tmp_path, cache):
             phases[i > cut][m.group(1)] += 1
     compute, outputs = phases
     assert compute["draw"] == 1 and compute["local"] == 2 and sum(compute.values()) <= 4, compute
-    # The seed's scenario shares the replays' two programs when it fits in the sweep's
-    # steps (the default sweep's 3001); this sweep's 300 steps of 0.02 s are shorter than
-    # the scenario, which then runs on its own length: two more. The report's paths
+    # The seed's scenario shares the replays' two programs when its length falls in the
+    # same bucket as the sweep's steps (jaxik.engine._simulate.simulate_length; the default
+    # sweep's 3001); this sweep's 300 steps of 0.02 s are much shorter than the scenario,
+    # which then runs in its own bucket: two more. The report's paths
     # (float32, like this sweep) reuse the draw program.
+    from jaxik.engine._simulate import simulate_length
     from jaxik.paths._paper import paper_steps
 
-    fits = paper_steps(0.02, 0.3) <= 300
+    fits = simulate_length(paper_steps(0.02, 0.3)) == simulate_length(300)
     assert outputs["_simulate"] == (2 if fits else 4), outputs
     assert outputs["draw"] == 0 and outputs["local"] == 0, outputs
     assert outputs["dynamic_slice"] <= 1 and outputs["stage"] <= 2 and sum(outputs.values()) <= 24, outputs

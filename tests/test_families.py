@@ -13,26 +13,23 @@ import numpy as np
 import pytest
 
 import jaxik
-from jaxik.paths._families import START_MARGIN, path_keys
+from jaxik.paths._families import START_MARGIN
 from jaxik.paths._geometry import evaluate
 from jaxik.testing import ik as ref_ik
 
 N = 10_000
 
 
-def _start_poses(family, n, block=1000):
-    """The first poses of paths 0..n-1 of ``family`` (seed 0), as the batch kernel draws them
-    (a path depends only on its key), ``block`` paths per call of one compiled program: the
-    workspace family's 32 candidate starts × 257 curve points per path would need ~1 GB at once."""
-
-    def first(key):
-        p = family.sample(key, jnp.float32)
-        return evaluate(p, jnp.zeros((), jnp.float32))
-
-    run = jax.jit(jax.vmap(first))
+def _start_poses(family, n, block=2048):
+    """The first poses of paths 0..n-1 of ``family`` (seed 0), drawn on the batch kernel's
+    own draw program (``jaxik.sample_family``; a path depends only on its key, and the
+    program's compile is shared with every other test that draws the family), ``block``
+    paths at a time: the workspace family's 32 candidate starts × 257 curve points per path
+    would need ~1 GB at once."""
+    first = jax.jit(jax.vmap(lambda p: evaluate(p, jnp.zeros((), jnp.float32))))
     block = min(block, n)
     ids = np.arange(-(-n // block) * block)  # whole blocks: one shape, one compile
-    poses = [run(path_keys(0, ids[i:i + block])) for i in range(0, len(ids), block)]
+    poses = [first(jaxik.sample_family(family, 0, ids[i:i + block], "float32")) for i in range(0, len(ids), block)]
     return jax.tree.map(lambda *x: np.concatenate(x)[:n], *poses)
 
 

@@ -8,27 +8,21 @@ is checked on the batch rows themselves.
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
 import jaxik
-from jaxik import Settings
 from jaxik.methods._oracle import BLOCKING, ORACLE_COLUMNS
-
-N, STEPS, DT, SEED = 8, 101, 0.01, 3
-# A faster tool than the default (1 m/s): the short runs still cross trouble.
-BASE = Settings(tool_speed=1.0)
-SETTINGS = [BASE, dataclasses.replace(BASE, method="gradient", params=jaxik.GradientParams(k=10.0)),
-            dataclasses.replace(BASE, method="oracle")]
 
 
 @pytest.fixture(scope="module")
-def batch():
-    df = jaxik.run_batch("workspace", N, SETTINGS, seed=SEED, steps=STEPS, dt=DT)
-    trajs = jaxik.sample_paths("workspace", SEED, np.arange(N), STEPS, DT, speed=1.0)
-    return df, trajs
+def batch(methods_batch):
+    """The session's shared batch (tests/conftest.py, MethodsBatch): relay, oracle and
+    gradient rows on 8 workspace paths of 101 steps."""
+    return methods_batch.runs, methods_batch.trajs
+
+
+N, STEPS = 8, 101
 
 
 def _traj(trajs, i):
@@ -37,7 +31,7 @@ def _traj(trajs, i):
 
 def test_columns_and_values_per_method(batch):
     df, _ = batch
-    assert list(df["method"].unique()) == ["relay", "gradient", "oracle"]
+    assert list(df["method"].unique()) == ["relay", "oracle", "gradient"]
     orc, other = df[df["method"] == "oracle"], df[df["method"] != "oracle"]
     for c in ORACLE_COLUMNS:
         assert c in df
@@ -53,11 +47,11 @@ def test_columns_and_values_per_method(batch):
     assert orc["oracle_refine"].eq(1).all()
 
 
-def test_oracle_rows_match_jaxik_oracle(batch):
+def test_oracle_rows_match_jaxik_oracle(batch, methods_batch):
     df, trajs = batch
     orc = df[df["method"] == "oracle"].set_index("trajectory")
     for i in range(N):
-        res = jaxik.oracle(_traj(trajs, i), SETTINGS[2])
+        res = jaxik.oracle(_traj(trajs, i), methods_batch.ORACLE)
         row = orc.loc[i]
         assert bool(row["feasible"]) == res.feasible
         assert row["blocking"] == res.blocking and int(row["blocking_step"]) == res.blocking_step
@@ -70,11 +64,11 @@ def test_oracle_rows_match_jaxik_oracle(batch):
     assert 0 < orc["feasible"].sum() < N  # a mix, else the comparison says little (measured 5 of 8)
 
 
-def test_gradient_rows_match_simulate(batch):
+def test_gradient_rows_match_simulate(batch, methods_batch):
     df, trajs = batch
     g = df[df["method"] == "gradient"].set_index("trajectory")
     for i in (0, 1):
-        run = jaxik.simulate(_traj(trajs, i), SETTINGS[1])
+        run = jaxik.simulate(_traj(trajs, i), methods_batch.GRADIENT)
         row = g.loc[i]
         assert bool(row["clean"]) == bool(run.metrics.clean)
         assert int(row["n_emitted"]) == int(run.metrics.n_emitted)
@@ -101,12 +95,12 @@ def test_soundness_on_the_batch_rows(batch):
     assert np.all(relay["progress"].to_numpy()[clean] <= orc["oracle_progress"].to_numpy()[clean] + 1e-6)
 
 
-def test_simulate_replays_the_oracle_plan(batch):
+def test_simulate_replays_the_oracle_plan(batch, methods_batch):
     df, trajs = batch
     orc = df[df["method"] == "oracle"].set_index("trajectory")
     i = int(orc.index[orc["feasible"] == 1][0])
-    run = jaxik.simulate(_traj(trajs, i), SETTINGS[2])  # solve, then the plan through the shared step
+    run = jaxik.simulate(_traj(trajs, i), methods_batch.ORACLE)  # solve, then the plan through the shared step
     assert bool(run.metrics.clean) and int(run.metrics.n_emitted) == STEPS
     assert float(np.max(np.asarray(run.metrics.max_J))) == pytest.approx(float(orc.loc[i, "J_star"]), abs=1e-4)
     with pytest.raises(ValueError, match="q7 = 0"):
-        jaxik.simulate(_traj(trajs, i), SETTINGS[2], q7_0=0.5)
+        jaxik.simulate(_traj(trajs, i), methods_batch.ORACLE, q7_0=0.5)

@@ -8,15 +8,12 @@ the relay's are numbers.
 
 from __future__ import annotations
 
-import dataclasses
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-import jaxik
 import reports
-from jaxik import Settings
 from jaxik.core._registry import LEVELS, Method
 from jaxik.methods import ORACLE, RELAY
 from jaxik.outputs._rerun_overview import _settings_table, level_rates
@@ -24,15 +21,21 @@ from jaxik.runs._cli import summary_text
 from jaxik.stats import assessed_levels, summarize
 from reports import _analysis
 
-N, STEPS, DT, SEED = 6, 101, 0.01, 3
-BASE = Settings(tool_speed=1.0)
-SETTINGS = [BASE, dataclasses.replace(BASE, method="oracle")]
+N, STEPS = 8, 101
 NOT = ("smooth", "drivable")
 
 
 @pytest.fixture(scope="module")
-def runs():
-    return jaxik.run_batch("workspace", N, SETTINGS, seed=SEED, steps=STEPS, dt=DT)
+def runs(methods_batch):
+    """The relay and oracle rows (settings 0 and 1) of the session's shared batch
+    (tests/conftest.py, MethodsBatch: 8 workspace paths of 101 steps)."""
+    df = methods_batch.runs
+    return df[df["method"] != "gradient"].reset_index(drop=True)
+
+
+@pytest.fixture(scope="module")
+def settings(methods_batch):
+    return [methods_batch.RELAY, methods_batch.ORACLE]
 
 
 def _row(summary, method):
@@ -59,9 +62,9 @@ def test_summary_holds_nan_for_levels_not_assessed(runs):
     assert o["clean_rate"] == pytest.approx((runs.loc[runs["method"] == "oracle", "feasible"] == 1).mean())
 
 
-def test_cli_table_prints_a_dash(runs, tmp_path):
+def test_cli_table_prints_a_dash(runs, settings, tmp_path):
     s = summarize(runs)
-    result = SimpleNamespace(sweep=SimpleNamespace(families=["workspace"], trajectories=N, settings=SETTINGS, steps=STEPS),
+    result = SimpleNamespace(sweep=SimpleNamespace(families=["workspace"], trajectories=N, settings=settings, steps=STEPS),
                              summary=s, stats={}, out=tmp_path, files=[], runs=runs, wall_s=0.0)
     lines = summary_text(result).splitlines()
     head = next(l for l in lines if l.startswith("family"))

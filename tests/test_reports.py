@@ -219,10 +219,24 @@ def test_cli_report_numbers_equal_the_parquet(sweep_dir, runs):
         assert "The relay does not chatter" in md
 
 
-def test_build_report_api_with_paper_runs(sweep_dir, runs, paper_runs, tmp_path):
-    shutil.copy(sweep_dir / "runs.parquet", tmp_path / "runs.parquet")
-    out = reports.build_report(tmp_path, paper_runs=paper_runs)
-    assert out["md"] == tmp_path / "report.md" and out["html"].is_file()
+@pytest.fixture(scope="module")
+def built(sweep_dir, paper_runs, tmp_path_factory):
+    """One report of the sweep, built through the API with the seed's scenario given as a
+    function (``calls`` counts its calls): the tests below read it; a report costs seconds
+    of figures, so each build that only reads the same output is shared."""
+    d = tmp_path_factory.mktemp("built")
+    shutil.copy(sweep_dir / "runs.parquet", d / "runs.parquet")
+    calls = []
+    out = reports.build_report(d, paper_runs=lambda: calls.append(1) or paper_runs)
+    return d, calls, out
+
+
+def test_build_report_api_with_paper_runs(built, runs, paper_runs):
+    d, _, out = built
+    assert out["md"] == d / "report.md" and out["html"].is_file()
+    # The pair itself is taken as the function's result is (the build above passes a function).
+    fixed, relay = _paper.as_pair(paper_runs)
+    assert fixed is paper_runs[0] and relay is paper_runs[1]
     check_table(out["md"].read_text(), runs)
 
     summ = out["summary"].set_index("setting")
@@ -360,11 +374,10 @@ def test_paper_trajectory_follows_the_sweeps_dt_speed_and_dtype():
     assert meta == {"dt": 0.01, "dtype": "float32", "steps": None}
 
 
-def test_paper_runs_as_a_function_called_for_its_section(sweep_dir, runs, paper_runs, tmp_path):
-    shutil.copy(sweep_dir / "runs.parquet", tmp_path / "runs.parquet")
-    calls = []
-    out = reports.build_report(tmp_path, paper_runs=lambda: calls.append(1) or paper_runs)
+def test_paper_runs_as_a_function_called_for_its_section(built, sweep_dir, tmp_path):
+    _, calls, out = built
     assert calls == [1] and {p.name for p in out["figures"]} >= {"paper_fixed.png", "paper_relay.png"}
+    shutil.copy(sweep_dir / "runs.parquet", tmp_path / "runs.parquet")
 
     def broken():
         raise RuntimeError("no scenario")
@@ -374,10 +387,9 @@ def test_paper_runs_as_a_function_called_for_its_section(sweep_dir, runs, paper_
     assert not {p.name for p in out["figures"]} & {"paper_fixed.png", "paper_relay.png"}
 
 
-def test_each_heatmap_names_its_level(sweep_dir, tmp_path):
+def test_each_heatmap_names_its_level(built):
     # The facet loop once reused the level's title variable: the figures read " rate".
-    shutil.copy(sweep_dir / "runs.parquet", tmp_path / "runs.parquet")
-    md = reports.build_report(tmp_path, simulate_paper=False)["md"].read_text()
+    md = built[2]["md"].read_text()
     assert "Clean completion over J_th × q̇7*" in md and "Each cell: clean completion rate," in md
     assert "Each cell:  rate" not in md and "![ over" not in md
 

@@ -33,19 +33,18 @@ from __future__ import annotations
 import concurrent.futures
 import functools
 import math
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
-import jaxlib
 import numpy as np
 from jax.sharding import NamedSharding, PartitionSpec as P
 
 from jaxik.core._params import Settings, cast_floats
 from jaxik.core._registry import Method
 from jaxik.engine import _step
+from jaxik.engine._compile import kernel_compiler_options
 from jaxik.engine._metrics import Metrics
 from jaxik.paths._draw import _draw, _family_sampler, family_table, last_step
 from jaxik.paths._geometry import Path, pose_at
@@ -138,34 +137,6 @@ def pair_metrics(method: Method, paths: Path, settings: Settings, steps: int, dt
                  shared: PathTable | None = None) -> Metrics:
     """Jitted metrics of explicit (path, setting) rows of one method (:func:`_pair_run`)."""
     return _pair_run(method, paths, settings, steps, dt, unroll, hold, shared=shared)[0]
-
-
-# The jaxlib releases whose XLA CPU takes the option below (the range pyproject.toml pins):
-# an unknown option fails the compile, so it is asked for only there.
-LEGACY_FUSION_JAXLIB = ("0.10.",)
-
-
-def kernel_compiler_options(method: Method, dtype_name: str, devices: Sequence) -> dict | None:
-    """XLA options of one method's chunk kernel: XLA CPU's legacy fusion emitters for a
-    float32 per-sample step on CPU, unless ``XLA_FLAGS`` names the choice (the user's, or
-    the CLI's, wins).
-
-    Why: the default (new) emitters compile the gradient resolver's forward-mode tangent
-    of the IK into per-element calls of outlined functions, scalar code: its step costs
-    ~5x the relay's, against ~2x with the legacy emitters (benchmarks/README.md, "The
-    gradient resolver"). The relay's and the fixed base's rows are bit-identical under
-    both, and ``run_sweep.py`` already compiles every float32 sweep with them, so the
-    library's float32 rows now equal the CLI's for every step method (before, the
-    gradient's differed in the last digits). Never for float64, where the legacy
-    emitters compute a wrong tangent (tests/test_gradient.py), nor for whole-path solvers
-    (measured separately, benchmarks/bench_oracle.py)."""
-    if dtype_name != "float32" or not method.is_step or any(d.platform != "cpu" for d in devices):
-        return None
-    if "xla_cpu_use_fusion_emitters" in os.environ.get("XLA_FLAGS", ""):
-        return None
-    if not jaxlib.__version__.startswith(LEGACY_FUSION_JAXLIB):
-        return None
-    return {"xla_cpu_use_fusion_emitters": False}
 
 
 @functools.lru_cache(maxsize=64)

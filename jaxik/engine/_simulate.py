@@ -14,6 +14,7 @@ from jaxtyping import Array, Bool, Float, Int
 from jaxik.core import _registry
 from jaxik.core._registry import Method
 from jaxik.engine import _step
+from jaxik.engine._compile import kernel_compiler_options
 from jaxik.core._program import Pose
 from jaxik.engine._metrics import Metrics
 from jaxik.core._params import ArmParams, DriveParams, GeneratorParams, MetricParams, Settings
@@ -58,7 +59,19 @@ class Run(NamedTuple):
         return {k: np.asarray(v).tolist() for k, v in self.metrics._asdict().items()}
 
 
-@functools.partial(jax.jit, static_argnames=("method",))
+def _run(traj: Trajectory, settings: Settings, q7_0, state0=None, last=None, *, method: Method) -> Run:
+    """The jitted scan of :func:`_simulate` for ``method`` in ``traj``'s dtype, compiled with the
+    engine's options (:func:`jaxik.engine._compile.kernel_compiler_options`: for float32
+    steps on CPU, the same as the batch kernel's, so that the two programs' rows agree)."""
+    opts = kernel_compiler_options(method, jnp.dtype(traj.r.dtype).name, jax.devices()[:1])
+    return _jitted(tuple(sorted((opts or {}).items())))(traj, settings, q7_0, state0, last, method=method)
+
+
+@functools.lru_cache(maxsize=None)
+def _jitted(options: tuple):
+    return jax.jit(_simulate, static_argnames=("method",), compiler_options=dict(options) or None)
+
+
 def _simulate(traj: Trajectory, settings: Settings, q7_0, state0=None, last=None, *, method: Method) -> Run:
     dtype = traj.r.dtype
     dt = traj.t[1] - traj.t[0]
@@ -143,8 +156,9 @@ def simulate(
             solver with a replay step (``oracle``) it defaults to solving ``traj`` first
             (``replay_init``, :func:`jaxik.oracle`), so ``simulate`` replays the recovered plan.
         steps: run only the first ``steps`` steps of ``traj`` (a batch row's own length,
-            :func:`jaxik.row_steps`); the histories are cut to them. Every ``steps`` of a
-            trajectory shape shares one compiled program.
+            :func:`jaxik.row_steps`); the histories are cut to them. Trajectories whose
+            lengths round up to the same multiple of 512 (:func:`simulate_length`) share one
+            compiled program per method and dtype, whatever ``steps``.
 
     Returns:
         A :class:`Run` with full histories and summary ``metrics``.
@@ -197,14 +211,56 @@ def simulate(
     if method.update is None:
         raise ValueError(f"method {settings.method!r} is a whole-path solver: it has no per-sample step "
                          "(run it through the batch engine)")
-    if steps is None:
-        return _simulate(traj, settings, jnp.asarray(q7_0, dtype), state0, method=method)
     T = int(np.shape(traj.t)[0])
-    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or not 1 <= steps <= T:
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, (int, np.integer))
+                              or not 1 <= steps <= T):
         raise ValueError(f"steps must be an integer in [1, {T}] (the trajectory's length), got {steps!r}")
-    run = _simulate(traj, settings, jnp.asarray(q7_0, dtype), state0, jnp.asarray(int(steps) - 1, jnp.int32),
+    n = T if steps is None else int(steps)
+    fields = ("t", "r", "a", "b", "s")
+    host = {f: concrete(getattr(traj, f)) for f in fields if getattr(traj, f) is not None}
+    if any(v is None for v in host.values()):  # traced (inside a jit or vmap): no padding, no host cut
+        if steps is None:
+            return _run(traj, settings, jnp.asarray(q7_0, dtype), state0, method=method)
+        host = None
+    # One compiled program per length bucket (simulate_length): the trajectory is padded
+    # with copies of its last pose (the times go on at dt) and the run ends at step n - 1,
+    # the carry frozen after it as in the batch kernel, so that runs of 300 and 400 steps
+    # share one program.
+    if host is not None:
+        settings = _uniform_leaves(settings, dtype)
+    if host is not None and simulate_length(T) > T:
+        pad = simulate_length(T) - T
+        t = host["t"]
+        more = {"t": t[-1] + (t[1] - t[0]) * np.arange(1, pad + 1, dtype=t.dtype)}
+        traj = Trajectory(**{f: None if f not in host else jax.device_put(
+            np.concatenate([host[f], more[f] if f in more else np.repeat(host[f][-1:], pad, axis=0)]))
+            for f in fields})
+    run = _run(traj, settings, jnp.asarray(q7_0, dtype), state0, jnp.asarray(n - 1, jnp.int32),
                     method=method)
     # Cut on the host and put back (device_put: jnp.asarray of a host array compiles a
     # conversion per shape, and an eager slice of a device array one per length).
-    cut = {f: jax.device_put(np.asarray(getattr(run, f))[: int(steps)]) for f in run._fields if f != "metrics"}
+    cut = {f: jax.device_put(np.asarray(getattr(run, f))[:n]) for f in run._fields if f != "metrics"}
     return run._replace(**cut)
+
+
+def _uniform_leaves(settings: Settings, dtype) -> Settings:
+    """``settings`` with every float leaf a host array of ``dtype`` and every bool leaf one
+    of bool: the same numbers the step casts them to (``cast_floats``), but one argument
+    signature, so that a setting written with Python floats (weakly typed) and one read
+    from a table (NumPy scalars) share the compiled program."""
+    def leaf(x):
+        v = concrete(x)
+        if v is None:
+            return x
+        return v.astype(dtype) if v.dtype.kind == "f" else v.astype(bool) if v.dtype.kind == "b" else x
+    return jax.tree.map(leaf, settings)
+
+
+SIMULATE_BUCKET = 512
+
+
+def simulate_length(steps: int) -> int:
+    """The length :func:`simulate` runs a trajectory of ``steps`` samples on: the next
+    multiple of ``SIMULATE_BUCKET``. Every length in one bucket shares one compiled
+    program (compiling one costs seconds; the padded steps, milliseconds)."""
+    return -(-int(steps) // SIMULATE_BUCKET) * SIMULATE_BUCKET

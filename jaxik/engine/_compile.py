@@ -1,0 +1,39 @@
+"""XLA compile options of the engine's programs (the batch kernel's chunks and
+``jaxik.simulate``): XLA CPU's legacy fusion emitters for float32 per-sample steps."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+import jaxlib
+
+from jaxik.core._registry import Method
+
+# The jaxlib releases whose XLA CPU takes the option below (the range pyproject.toml pins):
+# an unknown option fails the compile, so it is asked for only there.
+LEGACY_FUSION_JAXLIB = ("0.10.",)
+
+
+def kernel_compiler_options(method: Method, dtype_name: str, devices: Sequence) -> dict | None:
+    """XLA options of one method's program (a chunk kernel, or ``simulate``'s scan): XLA
+    CPU's legacy fusion emitters for a float32 per-sample step on CPU, unless ``XLA_FLAGS``
+    names the choice (the user's, or the CLI's, wins).
+
+    Why: the default (new) emitters compile the gradient resolver's forward-mode tangent
+    of the IK into per-element calls of outlined functions, scalar code: its step costs
+    ~5x the relay's, against ~2x with the legacy emitters (benchmarks/README.md, "The
+    gradient resolver"), and they compile a step's program in about half the time
+    (``simulate``'s relay scan: 3.3 against 6.3 s, measured under load). The relay's and
+    the fixed base's rows are bit-identical under both, and ``run_sweep.py`` already
+    compiles every float32 sweep with them, so the library's float32 rows equal the CLI's
+    for every step method (before, the gradient's differed in the last digits). Never for
+    float64, where the legacy emitters compute a wrong tangent (tests/test_gradient.py),
+    nor for whole-path solvers (measured separately, benchmarks/bench_oracle.py)."""
+    if dtype_name != "float32" or not method.is_step or any(d.platform != "cpu" for d in devices):
+        return None
+    if "xla_cpu_use_fusion_emitters" in os.environ.get("XLA_FLAGS", ""):
+        return None
+    if not jaxlib.__version__.startswith(LEGACY_FUSION_JAXLIB):
+        return None
+    return {"xla_cpu_use_fusion_emitters": False}
