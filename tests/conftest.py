@@ -55,18 +55,20 @@ def methods_batch() -> MethodsBatch:
 # worker only once the first has written a program): files that compile the same
 # programs, or share a session fixture, run in one worker (pyproject.toml: --dist
 # loadgroup), and the heaviest groups start first so that the two workers finish
-# together. A file not named here is its own group. Costs: CPU seconds of a cold run.
+# together (their order: by the cold run's --durations). A file not named here is its
+# own group.
 GROUPS = {
-    # simulate in float32 on 512- and 3072-step buckets (fixed, relay, gradient): ~90 s
-    "simulate-f32": ("test_reports", "test_rerun_log", "test_paper_scenario", "test_gradient"),
-    # float64 runs of 512 steps through simulate and the batch kernel: ~60 s
-    "simulate-f64": ("test_batch", "test_reference", "test_metrics_history", "test_levels"),
-    # the session's MethodsBatch (relay, oracle, gradient kernels and the oracle's solve): ~45 s
+    # simulate in float32 on the 512-step bucket (fixed, relay) and the seed's scenario
+    # (3072-step bucket) in float32 and float64; the gradient's seed scenario
+    "paper-scenario": ("test_reports", "test_rerun_log", "test_paper_scenario", "test_levels", "test_gradient"),
+    # float64 runs of 512 steps through simulate (fixed, relay) and the batch kernel
+    "simulate-f64": ("test_batch", "test_reference", "test_metrics_history"),
+    # the session's MethodsBatch (relay, oracle, gradient kernels and the oracle's solve)
     "methods-batch": ("test_methods_batch", "test_not_assessed"),
-    # the oracle's small grids in float64: ~40 s
+    # the oracle's small grids
     "oracle": ("test_oracle", "test_oracle_drive"),
 }
-FIRST = ("simulate-f32", "simulate-f64", "methods-batch", "test_families", "oracle")
+FIRST = ("paper-scenario", "simulate-f64", "methods-batch", "test_families", "oracle")
 
 
 def _group(item) -> str:
