@@ -232,7 +232,7 @@ def test_float32_step_kernels_take_xla_cpus_legacy_emitters(monkeypatch):
     (a wrong tangent there), a whole-path solver, or when XLA_FLAGS names the choice."""
     import jaxlib
 
-    from jaxik.engine._compile import LEGACY_FUSION_JAXLIB, kernel_compiler_options
+    from jaxik.core._compile import LEGACY_FUSION_JAXLIB, kernel_compiler_options
 
     cpu = jax.devices("cpu")
     relay, gradient, oracle = (jaxik.methods.get(n) for n in ("relay", "gradient", "oracle"))

@@ -44,7 +44,7 @@ from jax.sharding import NamedSharding, PartitionSpec as P
 from jaxik.core._params import Settings, cast_floats
 from jaxik.core._registry import Method
 from jaxik.engine import _step
-from jaxik.engine._compile import kernel_compiler_options
+from jaxik.core._compile import kernel_compiler_options
 from jaxik.engine._metrics import Metrics
 from jaxik.paths._draw import _draw, _family_sampler, family_table, last_step
 from jaxik.paths._geometry import Path, pose_at

@@ -14,7 +14,7 @@ from jaxtyping import Array, Bool, Float, Int
 from jaxik.core import _registry
 from jaxik.core._registry import Method
 from jaxik.engine import _step
-from jaxik.engine._compile import kernel_compiler_options
+from jaxik.core._compile import kernel_compiler_options
 from jaxik.core._program import Pose
 from jaxik.engine._metrics import Metrics
 from jaxik.core._params import ArmParams, DriveParams, GeneratorParams, MetricParams, Settings
@@ -61,7 +61,7 @@ class Run(NamedTuple):
 
 def _run(traj: Trajectory, settings: Settings, q7_0, state0=None, last=None, *, method: Method) -> Run:
     """The jitted scan of :func:`_simulate` for ``method`` in ``traj``'s dtype, compiled with the
-    engine's options (:func:`jaxik.engine._compile.kernel_compiler_options`: for float32
+    engine's options (:func:`jaxik.core._compile.kernel_compiler_options`: for float32
     steps on CPU, the same as the batch kernel's, so that the two programs' rows agree)."""
     opts = kernel_compiler_options(method, jnp.dtype(traj.r.dtype).name, jax.devices()[:1])
     return _jitted(tuple(sorted((opts or {}).items())))(traj, settings, q7_0, state0, last, method=method)

@@ -85,7 +85,7 @@ def potential_and_slope(pose: Pose, q7, arm: ArmParams, gen: GeneratorParams, ta
     Cost: XLA CPU's default fusion emitters compile this tangent of the six-joint IK
     into per-element calls of outlined functions (scalar code): a gradient step then
     costs ~5x the relay's. The legacy emitters do not, and the batch kernel compiles
-    float32 steps with them (:func:`jaxik.engine._compile.kernel_compiler_options`, as
+    float32 steps with them (:func:`jaxik.core._compile.kernel_compiler_options`, as
     ``run_sweep.py`` does for float32 sweeps): ~2x the relay's step (benchmarks/README.md,
     "The gradient resolver"). In float64 they compute a wrong tangent (tests/test_gradient.py),
     so float64 keeps the default emitters.

@@ -18,7 +18,7 @@ import jaxlib
 from jax._src import xla_bridge
 from tqdm import tqdm
 
-from jaxik.engine._compile import LEGACY_FUSION_JAXLIB
+from jaxik.core._compile import LEGACY_FUSION_JAXLIB
 from jaxik.engine._metrics import LEVELS
 from jaxik.runs._folder import PARTS, FolderError  # noqa: F401  (run_sweep.py catches it)
 from jaxik.runs._distributed import check_process_args
@@ -131,7 +131,7 @@ def progress_bar(sweep: Sweep, group) -> _Bar:
 LEGACY_FUSION = "--xla_cpu_use_fusion_emitters=false"
 
 
-# LEGACY_FUSION_JAXLIB (jaxik.engine._compile): the jaxlib releases whose XLA knows
+# LEGACY_FUSION_JAXLIB (jaxik.core._compile): the jaxlib releases whose XLA knows
 # LEGACY_FUSION (a test starts XLA with it): an unknown flag in XLA_FLAGS aborts the
 # process, so jaxik adds it only there (it changes speed and memory, not the rows).
 

@@ -1,5 +1,5 @@
-"""XLA compile options of the engine's programs (the batch kernel's chunks and
-``jaxik.simulate``): XLA CPU's legacy fusion emitters for float32 per-sample steps."""
+"""XLA compile options of jaxik's programs (the path draw, the batch kernel's chunks,
+``jaxik.simulate``): XLA CPU's legacy fusion emitters for float32 work on CPU."""
 
 from __future__ import annotations
 
@@ -13,6 +13,22 @@ from jaxik.core._registry import Method
 # The jaxlib releases whose XLA CPU takes the option below (the range pyproject.toml pins):
 # an unknown option fails the compile, so it is asked for only there.
 LEGACY_FUSION_JAXLIB = ("0.10.",)
+
+
+def float32_cpu_options(dtype_name: str, devices: Sequence) -> dict | None:
+    """XLA CPU's legacy fusion emitters for a float32 program on CPU, unless ``XLA_FLAGS``
+    names the choice (the user's, or the CLI's, wins) or the jaxlib is not one known to
+    take the option; else None (the defaults). Used by the path draw directly (its paths
+    are bit-identical under both, checked on every family's tiles; the CLI has drawn with
+    these emitters since it set them for float32 sweeps; they compile it ~30 % faster) and
+    by :func:`kernel_compiler_options` for the steps."""
+    if dtype_name != "float32" or any(d.platform != "cpu" for d in devices):
+        return None
+    if "xla_cpu_use_fusion_emitters" in os.environ.get("XLA_FLAGS", ""):
+        return None
+    if not jaxlib.__version__.startswith(LEGACY_FUSION_JAXLIB):
+        return None
+    return {"xla_cpu_use_fusion_emitters": False}
 
 
 def kernel_compiler_options(method: Method, dtype_name: str, devices: Sequence) -> dict | None:
@@ -30,10 +46,4 @@ def kernel_compiler_options(method: Method, dtype_name: str, devices: Sequence) 
     for every step method (before, the gradient's differed in the last digits). Never for
     float64, where the legacy emitters compute a wrong tangent (tests/test_gradient.py),
     nor for whole-path solvers (measured separately, benchmarks/bench_oracle.py)."""
-    if dtype_name != "float32" or not method.is_step or any(d.platform != "cpu" for d in devices):
-        return None
-    if "xla_cpu_use_fusion_emitters" in os.environ.get("XLA_FLAGS", ""):
-        return None
-    if not jaxlib.__version__.startswith(LEGACY_FUSION_JAXLIB):
-        return None
-    return {"xla_cpu_use_fusion_emitters": False}
+    return float32_cpu_options(dtype_name, devices) if method.is_step else None
