@@ -247,7 +247,7 @@ def _scope_stages(jax):
     Pr.indicators = scoped(Pr.indicators, "indicators")
     Pr.combine = scoped(Pr.combine, "indicators")
     G.decide = scoped(G.decide, "relay_decision")
-    M.fk = scoped(M.fk, "drive_fk")
+    M.fk_parts = scoped(M.fk_parts, "drive_fk")
     M.update = scoped(M.update, "metric_update")
     Pa.evaluate = scoped(Pa.evaluate, "path_eval")
     Bt.evaluate = Pa.evaluate

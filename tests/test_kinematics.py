@@ -28,6 +28,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 import jaxik
+from jaxik.core._kinematics import fk_parts
 
 PI = np.pi
 ARM = jaxik.ArmParams()
@@ -658,3 +659,18 @@ def test_dtype_follows_the_inputs():
         q32, _ = _ik(*(np.asarray(x, np.float32)[None] for x in (r, a, b)), np.array([0.1], np.float32), ARM)
         assert q32.dtype == np.float32
         np.testing.assert_allclose(q32[0], q, atol=1e-4)
+
+
+def test_fk_parts_are_fk():
+    """``fk_parts`` (the metrics' component-wise FK) gives fk's numbers, f32 and f64."""
+    rng = np.random.default_rng(1)
+    q = rng.uniform(-4, 4, (256, 6))
+    q7 = rng.uniform(-3, 3, 256)
+    parts = jax.jit(jax.vmap(lambda q, x: tuple(jnp.stack(v) for v in fk_parts(q, x, ARM))))
+    for dtype, tol in ((np.float32, 2e-6), (np.float64, 1e-14)):
+        with jax.enable_x64(dtype == np.float64):
+            want = [np.asarray(x) for x in _fk(q.astype(dtype), q7.astype(dtype), ARM)]
+            got = [np.asarray(x) for x in parts(q.astype(dtype), q7.astype(dtype))]
+        for w, g in zip(want, got):
+            assert g.dtype == dtype
+            np.testing.assert_allclose(g, w, rtol=0, atol=tol)

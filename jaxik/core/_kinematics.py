@@ -110,10 +110,21 @@ def fk(
     Returns the tool working point ``r`` and the approach/binormal vectors ``a`` (final
     local y) and ``b`` (final local z), all in ``Oxyz``.
     """
+    r, a, b = fk_parts(q, q7, arm)
+    return jnp.stack(r), jnp.stack(a), jnp.stack(b)
+
+
+def fk_parts(q, q7, arm: ArmParams):
+    """:func:`fk` with ``r``, ``a``, ``b`` as tuples of three scalars (the same numbers).
+
+    For callers that reduce the vectors at once (the metrics' contour and orientation
+    errors): under ``vmap`` a ``(B, 3)`` stack is one XLA CPU kernel whose three
+    components each recompute the whole chain (six times per step for ``r`` and ``a``);
+    read component-wise, each error is one kernel that evaluates the chain once.
+    """
     q = jnp.asarray(q)
-    q7 = jnp.asarray(q7, q.dtype)
-    points, R = _chain(q, q7, arm)
-    return jnp.stack(points[4]), jnp.stack(R[1]), jnp.stack(R[2])
+    points, R = _chain(q, jnp.asarray(q7, q.dtype), arm)
+    return points[4], R[1], R[2]
 
 
 def joint_points(q: Float[Array, "6"], q7: Float[Array, ""], arm: ArmParams) -> Float[Array, "5 3"]:

@@ -44,7 +44,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from jaxik.core import _fastmath as fm
 from jaxik.core._program import STOP_NONE, GeneratorOutput
-from jaxik.core._kinematics import fk
+from jaxik.core._kinematics import fk_parts
 from jaxik.core._params import ArmParams, DriveParams, MetricParams, cast_floats
 from jaxik.core._registry import LEVELS  # noqa: F401 - the success levels, declared beside Method.levels
 
@@ -219,8 +219,11 @@ def update(
     lim = jnp.concatenate([drive.omega_max, jnp.asarray(drive.v7_max, dtype)[None]]) * dt
     stepped = state.q_act + jnp.clip(q_full - state.q_act, -lim, lim)
     q_act = jnp.where(first, q_full, jnp.where(e, stepped, state.q_act))
-    r_act, a_act, _ = fk(q_act[:6], q_act[6], arm)
-    d_r, d_a = r_act - r_des, a_act - a_des
+    # Component-wise (fk_parts): each error is one kernel that evaluates the chain once,
+    # where stacked vectors made XLA recompute it per component (benchmarks/README.md).
+    r_act, a_act, _ = fk_parts(q_act[:6], q_act[6], arm)
+    d_r = [r_act[i] - r_des[i] for i in range(3)]
+    d_a = [a_act[i] - a_des[i] for i in range(3)]
     err = jnp.sqrt(d_r[0] ** 2 + d_r[1] ** 2 + d_r[2] ** 2)
     # _fastmath.arcsin: XLA's arcsin is a slow select chain; within its ulp bounds
     # (tests/test_fastmath.py), -8 % per step (benchmarks/README.md, ori_asin).
@@ -252,7 +255,7 @@ def update(
         base_switches=base_switches, prev_moving=jnp.where(e, moving, state.prev_moving),
     )
     return new, StepSample(
-        q_act=q_act, r_act=r_act, contour_error=err, orientation_error=ori,
+        q_act=q_act, r_act=jnp.stack(r_act), contour_error=err, orientation_error=ori,
         jump=jump, reversal=rev, violation=viol, limit_entry=entry,
     )
 
