@@ -11,7 +11,7 @@ import pandas as pd
 from jaxik.core._text import md_text
 from jaxik.runs import _folder
 
-from . import _compare, _figures, _paper
+from . import _compare, _figures, _paper, _preview
 from ._analysis import (
     DEFAULT_ROBUST_LEVEL,
     NOT_ASSESSED,
@@ -168,6 +168,7 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
     # Issue 9: the oracle's rows are the yardstick of the comparison only; every other part
     # of the report (summary table, best setting, figures) reads the resolvers' rows.
     versus = _compare.compare(runs) if _compare.has_oracle(runs) else {}
+    preview = _preview.table(runs) if _preview.has_preview(runs) else {}  # issue 20, beside the oracle's rows
     solvers = _compare.solver_rows(runs)
     if solvers.any() and not solvers.all():
         runs = runs[~solvers].reset_index(drop=True)
@@ -275,6 +276,9 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
                  "reversal_rate_q*, max_qdot_q*).")
     if versus:  # the methods comparison (reports/_compare.py, issue 9) after the levels
         _compare.section(doc, versus)
+    preview_figs = [_preview.figure(preview)] if preview else []
+    if preview:
+        _preview.section(doc, preview, preview_figs)
     doc.h(2, "Failures, base travel and contour error per setting")
     header, rows = table_rows(summ)
     doc.table(header, rows, left={header.index("method and parameters")} | ({0} if "family" in header else set()))
@@ -320,7 +324,7 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
         doc.note(n)
 
     # ------------------------------------------------------------ writing
-    figs = heat + curves + comp + dist + ([path_fig] if path_fig is not None else []) + paper_figs
+    figs = heat + curves + preview_figs + comp + dist + ([path_fig] if path_fig is not None else []) + paper_figs
     fig_dir = out_dir / FIG_DIR
     fig_dir.mkdir(exist_ok=True)
     fig_paths = []
@@ -339,7 +343,7 @@ def build_report(run_dir, *, paper_runs=None, simulate_paper: bool | None = None
     return {
         "html": html_path, "md": md_path, "figures": fig_paths, "summary": summ,
         "findings": [f.as_dict() for f in found], "findings_md": md_findings, "notes": notes,
-        "paper": scenario, "compare": versus, "cost": cost,
+        "paper": scenario, "compare": versus, "preview": preview, "cost": cost,
     }
 
 

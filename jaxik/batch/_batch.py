@@ -50,7 +50,7 @@ def stack_settings(settings: Settings | Sequence[Settings]) -> Settings:
 
 
 def group_settings(settings: Settings | Sequence[Settings]) -> list[MethodGroup]:
-    """Split settings by method (static per group: one compiled kernel each)."""
+    """Split settings by method and static parameters (one compiled kernel each)."""
     if isinstance(settings, Settings):
         st = stack_settings(settings)
         return [MethodGroup(_registry.get(st.method), np.arange(n_settings(st)), st)]
@@ -59,11 +59,16 @@ def group_settings(settings: Settings | Sequence[Settings]) -> list[MethodGroup]
     for i, s in enumerate(settings):
         if not isinstance(s, Settings):
             raise ValueError(f"settings[{i}] must be a jaxik.Settings, got {type(s).__name__}")
-    order = list(dict.fromkeys(s.method for s in settings))
+    # One group per method and per value of its static parameters (pytree metadata, e.g. the
+    # oracle's grid refinement, the preview's window): each value is its own compiled kernel.
+    def key(s):
+        return s.method, jax.tree_util.tree_structure(s.params)
+
+    order = list(dict.fromkeys(key(s) for s in settings))
     out = []
-    for m in order:
-        idx = np.array([i for i, s in enumerate(settings) if s.method == m])
-        out.append(MethodGroup(_registry.get(m), idx, stack_settings([settings[i] for i in idx])))
+    for kk in order:
+        idx = np.array([i for i, s in enumerate(settings) if key(s) == kk])
+        out.append(MethodGroup(_registry.get(kk[0]), idx, stack_settings([settings[i] for i in idx])))
     return out
 
 

@@ -8,6 +8,7 @@ the relay, the gradient resolver and the oracle all evaluate (docs/method.md, "T
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 from jaxtyping import Array, Bool, Float, Int
@@ -28,6 +29,20 @@ class Pose(NamedTuple):
     b: Float[Array, "3"]
 
 
+class Ahead(NamedTuple):
+    """The program path ahead of step ``k``, as a look-ahead method reads it
+    (:attr:`jaxik.core._registry.Method.lookahead`).
+
+    ``pose(i)`` is the program pose of step ``k + i`` with ``i`` clipped to ``[0, reach]``
+    (the method's declared look-ahead, in steps) and to the path's last sampled step: the
+    step cannot read the path beyond ``k + reach``, whatever it asks (docs/method.md,
+    "The preview generator"). ``k`` is the current step's index (the same for every row of
+    a batch, so a decision schedule on it branches instead of masking)."""
+
+    k: Int[Array, ""]
+    pose: Callable[[Int[Array, ""]], Pose]
+
+
 class GeneratorOutput(NamedTuple):
     """What a method decided at one step."""
 
@@ -42,6 +57,9 @@ class GeneratorOutput(NamedTuple):
     emitted: Bool[Array, ""]  # the program of this step was issued to the drives
     stop_reason: Int[Array, ""]  # STOP_* raised at this step (0 if none)
     stopped: Bool[Array, ""]  # True from the stop step on
+    # A method's own score of holding still beside J_plus / J_minus (the preview's predicted
+    # peak J over its window); NaN for the methods that have none.
+    J_hold: Float[Array, ""] = float("nan")
 
 
 def probe(pose: Pose, q7, arm: ArmParams, gen: GeneratorParams):

@@ -45,6 +45,12 @@ A :class:`Method` is one registry entry. The contract:
   False only because a bool column has no NaN).
 - ``stages`` (optional, a step's): its update split into :class:`Stages`, so that the
   batch kernel may skip work no row of a tile needs (the relay's J± probes).
+- ``lookahead`` (optional, a step's): ``lookahead(settings, dt) -> steps``, how far ahead
+  of the current step the step reads the program path (an int per row, traced). With it
+  the step is ``update(state, pose, settings, dt, ahead)``, ``ahead`` a
+  :class:`jaxik.core._program.Ahead` whose ``pose(i)`` is the program pose ``i`` steps
+  ahead, clipped to ``lookahead`` steps by the engine (:func:`jaxik.engine._step.step`):
+  causal by construction (the preview generator). A look-ahead step has no ``stages``.
 
 The method is static per group: ``Settings.method`` is pytree metadata, so the batch
 engine compiles one kernel per method and runs each chunk's rows of a method through
@@ -104,6 +110,7 @@ class Method:
     stages: Stages | None = None
     grid: Callable[[Any, float], int] | None = None
     levels: tuple[str, ...] = LEVELS
+    lookahead: Callable[[Any, Any], Any] | None = None
 
     def __post_init__(self):
         if not self.levels or any(lv not in LEVELS for lv in self.levels):
@@ -113,6 +120,8 @@ class Method:
             raise ValueError(f"method {self.name!r}: give either init and update (a per-sample step) "
                              "or solve (a whole-path solver, optionally with a replay update), "
                              "not both or neither")
+        if self.lookahead is not None and (self.solve is not None or self.stages is not None):
+            raise ValueError(f"method {self.name!r}: a look-ahead is a per-sample step's, without stages")
         if self.solve is not None and (self.update is None) != (self.replay_init is None):
             raise ValueError(f"method {self.name!r}: a solver's replay step needs both update and replay_init")
 

@@ -93,7 +93,16 @@ def _pair_run(method: Method, paths: Path, settings: Settings, steps: int, dt, u
         active = k <= k_end
         s = jax.vmap(arc_length_at, in_axes=(0, None, 0))(paths, t, settings.tool_speed)
         pose = jax.vmap(evaluate)(paths, s)
-        if split is None:
+        if method.lookahead is not None:
+            # A look-ahead step reads its row's program at later steps: the path evaluated
+            # as above, at step j (clipped to the run's last step, as a sampled trajectory is).
+            def row(c, p, ps, sk, st):
+                def program(j):
+                    tj = jnp.minimum(j, steps - 1).astype(dtype) * dt
+                    return evaluate(p, arc_length_at(p, tj, st.tool_speed))
+                return _step.step(c, ps, sk, t, k, st, dt, method, program)
+            new, _, _ = jax.vmap(row)(carry, paths, pose, s, settings)
+        elif split is None:
             new, _, _ = jax.vmap(_step.step, in_axes=(0, 0, 0, None, None, 0, None, None))(
                 carry, pose, s, t, k, settings, dt, method)
         else:

@@ -52,6 +52,7 @@ class Run(NamedTuple):
     violation: Bool[Array, "T 7"]
     limit_entry: Bool[Array, "T 7"]
     metrics: Metrics
+    J_hold: Float[Array, "T"] | None = None  # GeneratorOutput.J_hold (NaN for most methods)
 
     def summary(self) -> dict:
         """The summary metrics as plain Python / NumPy values."""
@@ -69,10 +70,14 @@ def _simulate(traj: Trajectory, settings: Settings, q7_0, state0=None, last=None
     # one compiled program serves every length.
     end = T - 1 if last is None else last
 
+    def program(j):  # a look-ahead method's view of the path (jaxik.engine._step.ahead)
+        j = jnp.minimum(j, T - 1)
+        return Pose(traj.r[j], traj.a[j], traj.b[j])
+
     def body(c, xs):
         carry, last_q = c
         r, a, b, s, t, k = xs
-        new, out, smp = _step.step(carry, Pose(r, a, b), s, t, k, settings, dt, method)
+        new, out, smp = _step.step(carry, Pose(r, a, b), s, t, k, settings, dt, method, program)
         if last is not None:
             new = jax.tree.map(lambda x, y: jnp.where(k <= end, x, y), new, carry)
         carry = new
@@ -94,7 +99,7 @@ def _simulate(traj: Trajectory, settings: Settings, q7_0, state0=None, last=None
         emitted=out.emitted, stopped=out.stopped, stop_reason_at=out.stop_reason,
         q_act=smp.q_act, r_act=smp.r_act, contour_error=smp.contour_error,
         orientation_error=smp.orientation_error, jump=smp.jump, reversal=smp.reversal,
-        violation=smp.violation, limit_entry=smp.limit_entry, metrics=metrics,
+        violation=smp.violation, limit_entry=smp.limit_entry, metrics=metrics, J_hold=out.J_hold,
     )
 
 

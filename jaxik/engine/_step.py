@@ -12,7 +12,7 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 
 from jaxik.core._params import Settings
-from jaxik.core._program import GeneratorOutput, Pose
+from jaxik.core._program import Ahead, GeneratorOutput, Pose
 from jaxik.core._registry import Method
 from jaxik.engine import _metrics as metrics
 
@@ -31,10 +31,26 @@ def init(dtype, q7_0, method: Method) -> Carry:
     return Carry(gen=method.init(dtype, q7_0), metrics=metrics.init(dtype))
 
 
-def step(carry: Carry, pose: Pose, s, t, k, settings: Settings, dt, method: Method):
-    """Advance one time step: returns the new carry, the method's output and the step sample."""
-    gen_state, out = method.update(carry.gen, pose, settings, dt)
+def step(carry: Carry, pose: Pose, s, t, k, settings: Settings, dt, method: Method, program=None):
+    """Advance one time step: returns the new carry, the method's output and the step sample.
+
+    ``program(j)``: the program pose of step ``j`` (any step; the caller clips it to the
+    path's sampled steps), needed by a look-ahead method only (``method.lookahead``)."""
+    if method.lookahead is None:
+        gen_state, out = method.update(carry.gen, pose, settings, dt)
+    else:
+        if program is None:
+            raise ValueError(f"method {method.name!r} reads the program path ahead: its caller must give program(j)")
+        gen_state, out = method.update(carry.gen, pose, settings, dt, ahead(program, k, method.lookahead(settings, dt)))
     return advance(carry, gen_state, out, pose, s, t, k, settings, dt)
+
+
+def ahead(program, k, reach) -> Ahead:
+    """What a look-ahead step may read at step ``k``: the program up to ``k + reach`` only
+    (an index past it reads step ``k + reach``), so the step is causal by construction."""
+    reach = jnp.maximum(jnp.asarray(reach, jnp.int32), 0)
+    k = jnp.asarray(k, jnp.int32)
+    return Ahead(k=k, pose=lambda i: program(k + jnp.clip(jnp.asarray(i, jnp.int32), 0, reach)))
 
 
 def advance(carry: Carry, gen_state, out: GeneratorOutput, pose: Pose, s, t, k, settings: Settings, dt):

@@ -154,7 +154,7 @@ def inspect_row(folder, trajectory: int, setting: int, *, family: str | None = N
     base = f"inspect/{family}-{trajectory}/s{setting}"
     settings, prefixes, labels = [st], [f"{base}/{st.method}"], [tag]
     if fixed and st.method != "fixed":
-        settings.append(dataclasses.replace(st, method="fixed"))
+        settings.append(dataclasses.replace(st, method="fixed", params=None))  # a method's own parameters stay its own
         prefixes.append(f"{base}/fixed")
         labels.append(f"{family} #{trajectory}, the fixed base with setting {setting}'s arm and drives")
     entries, reps = replay_entries(sweep, family, [int(trajectory)] * len(settings), settings, prefixes, labels)

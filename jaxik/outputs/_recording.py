@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from jaxik.batch._replay import replay_rows
+from jaxik.core import _registry
 from jaxik.engine._simulate import simulate
 from jaxik.outputs._rerun_write import write_recording
 from jaxik.outputs._scenario import paper_scenario
@@ -67,19 +68,24 @@ def regret_rows(runs, relay_setting: int, k: int):
     return both.sort_values(["J_star", "family", "trajectory"]).head(k).reset_index(drop=True)
 
 
-def regret_entries(rows, relay, oracle_settings, replay):
+def regret_entries(rows, relay, oracle_settings, replay, others=()):
     """``(trajectories, pairs)`` for :func:`write_recording`: each regret path with the
     oracle's plan (``simulate`` of an ``oracle`` setting replays it through the shared
-    step) beside the relay's motion. ``replay(family, trajectory, settings) -> (Trajectory, Run)``."""
+    step) beside the relay's motion, and beside it each of ``others`` (the first setting of a
+    look-ahead method, e.g. the preview generator). ``replay(family, trajectory, settings) ->
+    (Trajectory, Run)``."""
     trajs, pairs = [], []
     for rank, row in enumerate(rows.itertuples()):
         base = f"regret/{rank + 1}-{row.family}-{row.trajectory}"
-        for name, st in (("oracle", oracle_settings), ("relay", relay)):
+        for st in (oracle_settings, relay, *others):
+            name = st.method
             traj, run = replay(row.family, int(row.trajectory), st)
             label = f"{row.family} #{row.trajectory} ({name}), regret rank {rank + 1}, J* = {row.J_star:.3f}"
-            trajs.append((f"{base}/{name}", run, traj, st.arm, float(np.asarray(st.gen.J_th)), label))
+            trajs.append((f"{base}/{name}", run, traj, st.arm, float(np.asarray(st.gen.J_th)), label, name))
         pairs.append((f"{base}/oracle", f"{base}/relay",
                       f"regret {rank + 1}: {row.family} #{row.trajectory}, feasible (J* = {row.J_star:.3f}), relay not clean"))
+        pairs += [(f"{base}/relay", f"{base}/{st.method}", f"regret {rank + 1}: {row.family} #{row.trajectory}, "
+                   f"relay beside {st.method}") for st in others]
     return trajs, pairs
 
 
@@ -156,7 +162,9 @@ def recording_replays(sweep: Sweep, runs: pd.DataFrame, summary: pd.DataFrame) -
                                     speed=float(np.asarray(st.tool_speed)), dtype=sweep.dtype)[0]
                 return traj, simulate(traj, st)
 
-        extra, extra_pairs = regret_entries(regret_rows(runs, relay_i, sweep.worst), relay, oracles[0], replay)
+        built = sweep.build_settings()
+        ahead = [s for s in built if _registry.get(s.method).lookahead is not None][:1]
+        extra, extra_pairs = regret_entries(regret_rows(runs, relay_i, sweep.worst), relay, oracles[0], replay, ahead)
         trajs += extra
         pairs += extra_pairs
     return trajs, pairs

@@ -24,7 +24,8 @@ Entity paths (``P`` is a run's prefix, e.g. ``runs/seed/fixed``):
   (rad) error under the drive model;
 - ``P/generator/<S>`` — the method's decision signals (:func:`generator_signals`): the
   relay's ``J_plus``, ``J_minus``, ``direction``; the gradient's ``phi``, ``dphi_dq7``,
-  ``direction``;
+  ``direction``; the preview's ``J_hold``, ``J_plus``, ``J_minus`` (predicted peaks over its
+  window), ``direction``;
 - ``P/events`` — text log: jumps, limit entries, the stop (see :func:`events`);
 - ``P/info`` — markdown: the run's levels and metrics, its events, the plot key.
 """
@@ -54,7 +55,7 @@ JOINT_NAMES = tuple(f"q{i}" for i in range(1, 8))
 # Vehicle body drawn above the base point O' (z is down, so "above" is -z).
 VEHICLE_HALF_SIZE = (0.3, 0.2, 0.08)
 
-_GEN_COLORS = [(31, 119, 180), (255, 127, 14), (0, 0, 0)]
+_GEN_COLORS = [(31, 119, 180), (255, 127, 14), (0, 0, 0), (44, 160, 44)]
 DESIRED_COLOR, DRAWN_COLOR = (31, 119, 180), (44, 160, 44)
 
 # Signals are logged up to HOLD_S after a run stops or its path ends (the rest repeats
@@ -220,11 +221,16 @@ def generator_signals(run: Run, method: str | None) -> dict[str, tuple[str, np.n
 
     The relay's probes ``J+``, ``J−`` and its ``direction`` (−1, 0, +1); the gradient
     resolver's ``Φ`` and ``∂Φ/∂q7``, which it reports in the ``J_plus``/``J_minus`` slots
-    (:mod:`jaxik.methods._gradient`); nothing for a method whose slots are NaN throughout (the
-    fixed base, a replayed plan).
+    (:mod:`jaxik.methods._gradient`); the preview's predicted peak J of holding, moving + and
+    moving − over its window (:mod:`jaxik.methods._preview`); nothing for a method whose slots
+    are NaN throughout (the fixed base, a replayed plan).
     """
     Jp, Jm = np.asarray(run.J_plus, np.float64), np.asarray(run.J_minus, np.float64)
     d = np.asarray(run.direction, np.float64)
+    if method == "preview":  # jaxik.methods._preview: +inf (a move that cannot stay clean) shows as a gap
+        return {"J_hold": ("predicted peak J holding, over the window", np.asarray(run.J_hold, np.float64)),
+                "J_plus": ("predicted peak J moving +", Jp), "J_minus": ("predicted peak J moving −", Jm),
+                "direction": ("direction (−1, 0, +1)", d)}
     if not (np.isfinite(Jp).any() or np.isfinite(Jm).any()):
         return {}
     if method == "gradient":
