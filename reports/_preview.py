@@ -5,9 +5,9 @@ where the family has oracle rows (paired by trajectory, as in :mod:`reports._com
 its *recall* (clean among oracle-feasible paths) and *drivable recall* (drivable among
 ``drive_feasible`` paths), against its ``horizon``, beside the relay (no look-ahead: 0 s)
 and the oracle (the whole path: recall 1 by definition). The cost of a setting is its IK
-solutions per step, from its parameters: 1 (the program) + ``window·(2·window + 1)`` every
-``replan`` steps (:func:`jaxik.methods._preview.plan`); the relay's is at most 3 (its
-program and its two probes). Measured step times: ``benchmarks/bench_preview.py``.
+solutions per step, from its parameters (:func:`jaxik.methods._preview.ik_per_step`: the
+program's, plus a plan's every ``replan`` steps); the relay's is at most 3 (its program and
+its two probes). Measured step times: ``benchmarks/bench_preview.py``.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
+from jaxik.methods._preview import ik_per_step
 from jaxik.stats import wilson
 
 from ._figures import COLORS, FigureOut, _png
@@ -25,11 +26,6 @@ RELAY_IK = 3  # the relay's IK solutions per step, at most (benchmarks/README.md
 
 def has_preview(runs: pd.DataFrame) -> bool:
     return "method" in runs and bool((runs["method"] == "preview").any()) and "horizon" in runs
-
-
-def ik_per_step(window, replan) -> float:
-    """IK solutions (with their indicators) per step of a preview setting."""
-    return 1.0 + float(window) * (2 * float(window) + 1) / float(replan)
 
 
 def _rate(mask: np.ndarray, among: np.ndarray | None) -> dict:
@@ -60,8 +56,10 @@ def table(runs: pd.DataFrame) -> dict:
                  "label": str(g["label"].iloc[0]) if "label" in g and isinstance(g["label"].iloc[0], str) else "",
                  "horizon": float(g["horizon"].iloc[0]) if preview else 0.0,
                  "window": int(g["window"].iloc[0]) if preview else 0,
+                 "far": int(g["far"].iloc[0]) if preview and "far" in g else 0,
                  "replan": int(g["replan"].iloc[0]) if preview else 1,
-                 "ik_per_step": ik_per_step(g["window"].iloc[0], g["replan"].iloc[0]) if preview else float(RELAY_IK),
+                 "ik_per_step": (ik_per_step(g["window"].iloc[0], g["far"].iloc[0] if "far" in g else 0,
+                                             g["replan"].iloc[0]) if preview else float(RELAY_IK)),
                  "clean": _rate(clean.to_numpy(), None)}
             if feasible is not None:
                 f = feasible.reindex(g.index).fillna(False).to_numpy(bool)
@@ -122,11 +120,11 @@ def section(doc, tab: dict, figs) -> None:
     doc.p("Each preview setting looks its horizon ahead along the program path (docs/method.md, \"The preview "
           "generator\"). Recall: the clean rate among the paths the oracle finds feasible; drivable recall: the "
           "drivable rate among its drive-feasible paths. The relay looks 0 s ahead; the oracle the whole path "
-          "(recall 1 by definition). Cost: IK solutions per step, 1 + window·(2·window + 1)/replan for the "
-          "preview, at most 3 for the relay (measured step times: benchmarks/README.md).")
+          "(recall 1 by definition). Cost: IK solutions per step, 1 + (samples·cells + 9)/replan for the "
+          "preview (docs/method.md), at most 3 for the relay (measured step times: benchmarks/README.md).")
     for fam, points in tab.items():
         doc.h(3, fam)
-        head = ["setting", "horizon (s)", "window", "replan", "IK per step", "clean [95 % CI]"]
+        head = ["setting", "horizon (s)", "window", "far", "replan", "IK per step", "clean [95 % CI]"]
         with_oracle = "recall" in points[0]
         if with_oracle:
             head += ["recall [95 % CI]", "drivable recall [95 % CI]"]
@@ -134,6 +132,7 @@ def section(doc, tab: dict, figs) -> None:
         for p in points:
             name = f"{p['label'] or p['method']} (setting {p['setting']})"
             row = [name, f"{p['horizon']:g}", str(p["window"]) if p["method"] == "preview" else "–",
+                   str(p["far"]) if p["method"] == "preview" else "–",
                    str(p["replan"]) if p["method"] == "preview" else "–", f"{p['ik_per_step']:.1f}", _pct(p["clean"])]
             if with_oracle:
                 row += [_pct(p["recall"]), _pct(p["drive_recall"])]

@@ -21,9 +21,9 @@ from jaxik.methods._preview import PreviewParams
 from jaxik.outputs import _inspect
 
 DT = 0.01
-# Three samples 20 steps apart (m = round(0.6 / (3·0.01)) = 20): the engine lets the step
-# read 60 steps ahead.
-SMALL = PreviewParams(horizon=0.6, window=3, replan=5, drive_weight=0.1)
+# Three near samples 12 steps apart and a far one 24 steps after them (m = round(0.6 / ((3 + 2)·0.01))
+# = 12): the engine lets the step read 60 steps ahead.
+SMALL = PreviewParams(horizon=0.6, window=3, far=1, replan=5, drive_weight=0.1)
 REACH = 60
 
 
@@ -31,8 +31,8 @@ def test_ahead_reads_no_further_than_its_reach():
     a = _step.ahead(lambda j: j, jnp.int32(7), 5)
     assert [int(a.pose(i)) for i in (-3, 0, 2, 5, 6, 100)] == [7, 7, 9, 12, 12, 12]
     assert int(PV.lookahead(Settings(method="preview", params=SMALL), DT)) == REACH
-    # The default: 10 samples 20 steps apart.
-    assert int(PV.lookahead(Settings(method="preview"), DT)) == 200
+    # The default: 10 samples 20 steps apart, then 5 samples 40 steps apart (4 s).
+    assert int(PV.lookahead(Settings(method="preview"), DT)) == 400
 
 
 @pytest.fixture(scope="module")
@@ -65,24 +65,28 @@ def test_q7_up_to_k_ignores_the_path_after_k_plus_its_reach(spline_trajs):
 
 
 def _brute_force(grid, seg, q_here, q7, p: PreviewParams, settings: Settings, span):
-    """The plan's choice by enumerating every sequence of moves over the window (NumPy,
-    float64; each sequence's key in the DP's own order of operations, so that the minimum
-    over sequences is bit-equal to the DP's and ties fall alike)."""
+    """The plan's choice by enumerating every sequence of cells over the window (NumPy,
+    float64): the base moves at most one cell w per m steps, so from a sample to the next
+    its offset changes by at most their time apart (1 near, 2 to and between the far samples,
+    whose offsets are even). Each sequence's key is summed in the DP's own order of
+    operations, so that the minimum over sequences is bit-equal to the DP's and ties fall
+    alike."""
     q, ok, Jt = (np.asarray(x, np.float64) for x in grid)
-    N = p.window
+    times, offsets, half = PV.layout(p)
+    S = len(times)
     clean = ok.astype(bool) & np.all(np.abs(q) < np.asarray(settings.arm.q_max), -1)
     floor_cost = np.exp((p.floor - 1) / p.softness)
     cost = np.exp((np.maximum(Jt, p.floor) - 1) / p.softness)
     eps = 1e-5 * floor_cost
-    B = (N + PV.CHECKS) * (2 + p.terminal + p.drive_weight * np.exp(3.0))
-    dead = N * B
+    B = (S + PV.CHECKS) * (2 + p.terminal + p.drive_weight * np.exp(3.0))
+    dead = S * B
     omega = np.asarray(settings.drive.omega_max)
 
-    def move(a, b, span=span):  # clean?, cost of a move between two samples
+    def move(a, b, hop=span):  # clean?, cost of a move between two samples ``hop`` s apart
         dq = np.abs(a - b)
-        if not np.all(dq <= float(settings.metric.jump_speed) * span) or ((a[4] >= 0) != (b[4] >= 0)):
+        if not np.all(dq <= float(settings.metric.jump_speed) * hop) or ((a[4] >= 0) != (b[4] >= 0)):
             return False, 0.0
-        x = np.clip(np.max(dq / (omega * span)), p.floor, 1 + 3 * p.softness)
+        x = np.clip(np.max(dq / (omega * hop)), p.floor, 1 + 3 * p.softness)
         return True, p.drive_weight * (np.exp((x - 1) / p.softness) - floor_cost)
 
     # The steps until the next decision, at the plan's checkpoints, for each first move.
@@ -99,27 +103,40 @@ def _brute_force(grid, seg, q_here, q7, p: PreviewParams, settings: Settings, sp
             prev = qs[c, t]
         seg_ok[mv], seg_cost[mv] = ok_t, cost_t
 
+    def sequences(i, o):  # every continuation of offset o at sample i (cell indices)
+        if i == S - 1:
+            yield ()
+            return
+        for c in range(offsets.shape[1]):
+            if abs(offsets[i + 1, c] - o) <= times[i + 1] - times[i]:
+                for rest in sequences(i + 1, offsets[i + 1, c]):
+                    yield (c, *rest)
+
     best = {}
-    for seq in itertools.product((0, 1, -1), repeat=N):
-        d = np.cumsum(seq) + N  # cell index at samples 1..N
-        ok_first, c_first = move(q[0, d[0]], q_here)
-        L = 0  # the samples the sequence keeps clean
-        while L < N and clean[L, d[L]] and (L == 0 or move(q[L, d[L]], q[L - 1, d[L - 1]])[0]):
-            L += 1
-        if L == 0:
-            key = dead
-        else:
-            if L == N:
-                margin = p.terminal * np.exp((Jt[N - 1, d[N - 1]] - 1) / p.softness)
-                k = (cost[N - 1, d[N - 1]] + margin) + (N - 1) * B
+    for mv in PV.MOVES:
+        c0 = int(np.flatnonzero(offsets[0] == mv)[0])
+        for rest in sequences(0, mv):
+            d = (c0, *rest)
+            hops = np.diff(times) * span
+            ok_first, c_first = move(q[0, d[0]], q_here)
+            L = 0  # the samples the sequence keeps clean
+            while L < S and clean[L, d[L]] and (L == 0 or move(q[L, d[L]], q[L - 1, d[L - 1]], hops[L - 1])[0]):
+                L += 1
+            if L == 0:
+                key = dead
             else:
-                k = (dead - B) + cost[L - 1, d[L - 1]]
-            for i in range(L - 2, -1, -1):
-                k = ((k + move(q[i, d[i]], q[i + 1, d[i + 1]])[1] + abs(seq[i + 1]) * (i + 2) * eps) - B) + cost[i, d[i]]
-            key = k
-        ok = ok_first and seg_ok[seq[0]]
-        key = ((key + c_first) + seg_cost[seq[0]]) + abs(seq[0]) * eps if ok else dead
-        best[seq[0]] = min(best.get(seq[0], np.inf), key)
+                if L == S:
+                    margin = p.terminal * np.exp((Jt[S - 1, d[S - 1]] - 1) / p.softness)
+                    k = (cost[S - 1, d[S - 1]] + margin) + (S - 1) * B
+                else:
+                    k = (dead - B) + cost[L - 1, d[L - 1]]
+                for i in range(L - 2, -1, -1):
+                    moved = abs(offsets[i + 1, d[i + 1]] - offsets[i, d[i]])
+                    k = ((k + move(q[i, d[i]], q[i + 1, d[i + 1]], hops[i])[1] + moved * (i + 2) * eps) - B) + cost[i, d[i]]
+                key = k
+            ok = ok_first and seg_ok[mv]
+            key = ((key + c_first) + seg_cost[mv]) + abs(mv) * eps if ok else dead
+            best[mv] = min(best.get(mv, np.inf), key)
     keys = [best[mv] for mv in (0, 1, -1)]
     choice = (0, 1, -1)[int(np.argmin(keys))]
     return choice, min(keys) >= dead, {mv: best[mv] < B for mv in (0, 1, -1)}
@@ -128,15 +145,15 @@ def _brute_force(grid, seg, q_here, q7, p: PreviewParams, settings: Settings, sp
 @jax.jit
 def _plans(r, a, b, q7, k0, settings):
     p = settings.params
+    times, offsets, _ = PV.layout(p)
 
     def one(r, a, b, q7):
         ahead = Ahead(k=k0, pose=lambda i: Pose(r[k0 + i], a[k0 + i], b[k0 + i]))
         q_here = probe(Pose(r[k0], a[k0], b[k0]), q7, settings.arm, settings.gen)[0]
         m = PV.coarse_step(p, jnp.asarray(DT, q7.dtype))
-        poses = jax.vmap(ahead.pose)(jnp.arange(1, p.window + 1) * m)
-        d = jnp.arange(-p.window, p.window + 1)
-        cells = q7 + d * settings.gen.q7_dot * m * DT
-        grid = jax.vmap(jax.vmap(probe, in_axes=(None, 0, None, None)), in_axes=(0, None, None, None))(
+        poses = jax.vmap(ahead.pose)(jnp.asarray(times) * m)
+        cells = q7 + jnp.asarray(offsets, q7.dtype) * settings.gen.q7_dot * m * DT
+        grid = jax.vmap(jax.vmap(probe, in_axes=(None, 0, None, None)), in_axes=(0, 0, None, None))(
             poses, cells, settings.arm, settings.gen)
         at = jnp.asarray([round((c + 1) * p.replan / PV.CHECKS) for c in range(PV.CHECKS)])
         seg_cells = q7 + at[:, None] * jnp.asarray(PV.MOVES, q7.dtype) * settings.gen.q7_dot * DT
@@ -149,10 +166,12 @@ def _plans(r, a, b, q7, k0, settings):
 
 
 def test_the_window_dp_is_the_best_sequence_of_moves():
-    """Every move sequence over a 3-sample window, in float64, against the DP's choice."""
+    """Every cell sequence over a window of 3 near samples and 1 far one (the defaults'
+    layout, small), in float64, against the DP's choice."""
     with jax.enable_x64(True):
         settings = Settings(method="preview", params=SMALL)
         trajs = jaxik.sample_paths("spline", 0, np.arange(4), 400, DT, dtype="float64")
+        span = int(PV.coarse_step(SMALL, DT)) * DT
         rng = np.random.default_rng(1)
         seen, dead, partial = set(), 0, 0
         for k0 in range(30, 340, 20):
@@ -160,7 +179,7 @@ def test_the_window_dp_is_the_best_sequence_of_moves():
             plan, q_here, grid, seg = _plans(trajs.r, trajs.a, trajs.b, jnp.asarray(q7), k0, settings)
             for i in range(4):
                 g, sg = (tuple(np.asarray(x[i]) for x in y) for y in (grid, seg))
-                choice, dead_end, full = _brute_force(g, sg, np.asarray(q_here[i]), q7[i], SMALL, settings, 20 * DT)
+                choice, dead_end, full = _brute_force(g, sg, np.asarray(q_here[i]), q7[i], SMALL, settings, span)
                 assert bool(plan.dead_end[i]) == dead_end
                 if not dead_end:
                     assert int(plan.direction[i]) == choice, (k0, i)
@@ -169,9 +188,8 @@ def test_the_window_dp_is_the_best_sequence_of_moves():
                 seen.add(choice)
                 dead += dead_end
                 partial += not all(full.values())
-        # The cases cover every choice, dead ends and windows some move cannot keep clean
-        # (measured: 26 dead ends and 32 such windows of 64).
-        assert seen == {-1, 0, 1} and dead > 0 and partial > dead
+        # The cases cover every choice, dead ends and windows some move cannot keep clean.
+        assert seen == {-1, 0, 1} and dead > 0 and partial > dead, (seen, dead, partial)
 
 
 @pytest.mark.parametrize("kw, key", [(dict(window=0), "window"), (dict(window=2.5), "window"),
@@ -243,7 +261,7 @@ def test_the_reports_curve_counts_recall_among_the_oracles_feasible_paths():
     # The relay: clean on 10 feasible paths; the preview: on 15 feasible and 1 infeasible, drivable on 9.
     rows += [dict(method="relay", setting=1, trajectory=i, clean=i < 10, drivable=i < 4) for i in range(n)]
     rows += [dict(method="preview", setting=2, trajectory=i, clean=i < 15 or i == 19, drivable=i < 9, horizon=2.0,
-                  window=10, replan=15) for i in range(n)]
+                  window=10, far=5, replan=15) for i in range(n)]
     runs = pd.DataFrame(rows).assign(family="spline", label="")
     assert R.has_preview(runs) and not R.has_preview(runs[runs["method"] != "preview"])
     (points,) = R.table(runs).values()
@@ -252,5 +270,6 @@ def test_the_reports_curve_counts_recall_among_the_oracles_feasible_paths():
     assert (relay["recall"]["k"], relay["recall"]["n"]) == (10, 16)
     assert (preview["recall"]["k"], preview["recall"]["n"], preview["clean"]["k"]) == (15, 16, 16)
     assert (preview["drive_recall"]["k"], preview["drive_recall"]["n"]) == (9, 12)
-    assert preview["ik_per_step"] == pytest.approx(1 + 10 * 21 / 15)
+    # 15 samples of 21 cells and 3 x CHECKS checkpoints every 15 steps, beside the program's.
+    assert preview["ik_per_step"] == pytest.approx(1 + (15 * 21 + 9) / 15)
     assert preview["recall"]["lo"] < 15 / 16 < preview["recall"]["hi"]

@@ -13,8 +13,8 @@ rows): the decision schedule ``k % replan == 0`` is the same for every row of a 
 engine's :class:`jaxik.core._program.Ahead` carries the unbatched ``k``), so the DP is a
 branch taken every ``replan`` steps, not a mask computed at every step; the window's IK is
 one nested vmap over (sample, cell), whose pose-only half is computed once per sample; the
-DP works joint by joint on (sample, cell) arrays. A plan costs ``window·(2·window + 1)`` IK
-solutions and indicators; benchmarks/README.md, "The preview generator", measures the step
+DP works joint by joint on (sample, cell) arrays. A plan costs ``samples·cells + 3·CHECKS`` IK
+solutions and indicators (:func:`ik_per_step`); benchmarks/README.md, "The preview generator", measures the step
 against the relay's.
 
 The run's ``J_hold`` / ``J_plus`` / ``J_minus`` are the predicted peak J (the highest J on
@@ -47,11 +47,11 @@ class PreviewParams:
     """The preview generator's own parameters (``window`` and ``replan`` are static: they
     set the window's shape and the decision schedule)."""
 
-    horizon: Float[Array, "*batch"] | float = param(2.0, range=closed(0.0, 60.0), unit="s",
+    horizon: Float[Array, "*batch"] | float = param(4.0, range=closed(0.0, 60.0), unit="s",
                                                     doc="look-ahead along the program path at each decision")
     window: int = param(10, kind="int", range=closed(1, 200), static=True,
                         doc="samples of the path in the look-ahead, the DP's stages (static: a kernel per value)")
-    far: int = param(0, kind="int", range=closed(0, 200), static=True,
+    far: int = param(5, kind="int", range=closed(0, 200), static=True,
                      doc="samples beyond the window's, twice as far apart on cells twice as wide (static)")
     replan: int = param(15, kind="int", range=closed(1, 10_000), static=True,
                         doc="steps between decisions, which keep their motion in between (static)")
@@ -113,6 +113,14 @@ def layout(params: PreviewParams):
 
 # Points at which a decision checks the steps it keeps its move for (see plan).
 CHECKS = 3
+
+
+def ik_per_step(window, far, replan) -> float:
+    """IK solutions (each with its indicators) per step: the program's, plus a plan's every
+    ``replan`` steps, ``samples·cells`` over the window and ``3·CHECKS`` for the steps up to
+    the next decision (:func:`plan`). The relay's: at most 3 (its program and its J± probes)."""
+    times, _, half = layout(PreviewParams(window=int(window), far=int(far), replan=int(replan)))
+    return 1.0 + (len(times) * (2 * half + 1) + 3 * CHECKS) / float(replan)
 
 
 class Plan(NamedTuple):
@@ -300,4 +308,4 @@ PREVIEW = Method(
     "the predicted peak J of holding / moving + / moving − over the window.",
     params=PreviewParams, init=init, update=update, lookahead=lookahead)
 
-__all__ = ["PREVIEW", "PreviewParams", "PreviewState", "init", "lookahead", "plan", "update"]
+__all__ = ["PREVIEW", "PreviewParams", "PreviewState", "ik_per_step", "init", "lookahead", "plan", "update"]
