@@ -215,6 +215,7 @@ name = "spline"
 label = "preview"
 method = "preview"
 window = 3
+far = 1
 replan = 5
 [group.grid]
 horizon = [0.3, 0.6]
@@ -223,6 +224,7 @@ horizon = [0.3, 0.6]
 label = "preview, 2 samples"
 method = "preview"
 window = 2
+far = 0
 replan = 5
 horizon = 0.4
 """
@@ -233,7 +235,7 @@ def test_preview_groups_through_the_batch_engine_equal_their_replays():
     sweep = jaxik.parse_sweep(SWEEP)
     built = sweep.build_settings()
     assert [s.params.horizon for s in built] == [0.3, 0.6, 0.4] and [s.params.window for s in built] == [3, 3, 2]
-    # One kernel per value of the static window: the horizon grid shares one.
+    # One kernel per value of the static window and far: the horizon grid shares one.
     assert [list(g.index) for g in group_settings(built)] == [[0, 1], [2]]
     with jax.enable_x64(True):
         df = jaxik.run_batch("spline", 3, built[:2], seed=2, steps=301, dt=DT, dtype="float64", hold=1.0)

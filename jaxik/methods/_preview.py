@@ -13,9 +13,9 @@ rows): the decision schedule ``k % replan == 0`` is the same for every row of a 
 engine's :class:`jaxik.core._program.Ahead` carries the unbatched ``k``), so the DP is a
 branch taken every ``replan`` steps, not a mask computed at every step; the window's IK is
 one nested vmap over (sample, cell), whose pose-only half is computed once per sample; the
-DP works joint by joint on (sample, cell) arrays. A plan costs ``samples·cells + 3·CHECKS`` IK
-solutions and indicators (:func:`ik_per_step`); benchmarks/README.md, "The preview generator", measures the step
-against the relay's.
+DP works joint by joint on (sample, cell) arrays. A plan costs ``samples·cells + 3·CHECKS``
+IK solutions and indicators (:func:`ik_per_step`); benchmarks/README.md, "The preview
+generator", measures the step against the relay's.
 
 The run's ``J_hold`` / ``J_plus`` / ``J_minus`` are the predicted peak J (the highest J on
 the best clean continuation) of holding / moving + / moving − over the window at the last
