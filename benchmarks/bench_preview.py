@@ -32,8 +32,9 @@ import sys
 import time
 from pathlib import Path
 
-# The horizon curve, "horizon,window,far[,replan]": near samples 0.2 s apart, far ones 0.4 s.
-CURVE = ("0.6,3,0", "1,5,0", "2,10,0", "3,11,2", "4,10,5", "6,10,10", "8,10,15")
+# The horizon curve, "horizon,window,far[,replan]": near samples 0.2 s apart, far ones 0.4 s (3 s:
+# 0.19 and 0.38 s; with far samples the window must be even).
+CURVE = ("0.6,3,0", "1,5,0", "2,10,0", "3,10,3", "4,10,5", "6,10,10", "8,10,15")
 FAMILIES = ("seed_like", "spline", "workspace")
 
 

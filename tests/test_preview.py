@@ -21,9 +21,9 @@ from jaxik.methods._preview import PreviewParams
 from jaxik.outputs import _inspect
 
 DT = 0.01
-# Three near samples 12 steps apart and a far one 24 steps after them (m = round(0.6 / ((3 + 2)·0.01))
-# = 12): the engine lets the step read 60 steps ahead.
-SMALL = PreviewParams(horizon=0.6, window=3, far=1, replan=5, drive_weight=0.1)
+# Two near samples 15 steps apart and a far one 30 steps after them (m = round(0.6 / ((2 + 2)·0.01))
+# = 15): the engine lets the step read 60 steps ahead.
+SMALL = PreviewParams(horizon=0.6, window=2, far=1, replan=5, drive_weight=0.1)
 REACH = 60
 
 
@@ -35,27 +35,22 @@ def test_ahead_reads_no_further_than_its_reach():
     assert int(PV.lookahead(Settings(method="preview"), DT)) == 400
 
 
-@pytest.fixture(scope="module")
-def spline_trajs():
-    return jaxik.sample_paths("spline", 0, np.arange(4), 400, DT)
-
-
-def _traj(trajs, i, r=None):
-    return Trajectory(t=trajs.t[i], r=trajs.r[i] if r is None else r, a=trajs.a[i], b=trajs.b[i], s=trajs.s[i])
-
-
-def test_q7_up_to_k_ignores_the_path_after_k_plus_its_reach(spline_trajs):
+def test_q7_up_to_k_ignores_the_path_after_k_plus_its_reach():
+    # The seed's scenario (NumPy, no compile of its own): the base moves (q7 to about -1.6 m
+    # under SMALL, measured) and no stop; one simulate compile serves both runs.
+    A = jaxik.paper_path()
     st = Settings(method="preview", params=SMALL)
-    cut = 250
-    A = _traj(spline_trajs, 2)  # clean under SMALL (measured)
+    cut = 1000
     far = np.asarray(A.r).copy()
     far[cut:, 2] += 5.0  # out of reach from step `cut` on
-    B = _traj(spline_trajs, 2, jnp.asarray(far))
+    B = Trajectory(t=A.t, r=jnp.asarray(far), a=A.a, b=A.b, s=A.s)
     ra, rb = jaxik.simulate(A, st), jaxik.simulate(B, st)
     # Step k reads up to k + REACH: every decision before the first that reads step `cut`
     # is the same, and so is q7 up to the step after it.
     first = (cut - REACH + SMALL.replan - 1) // SMALL.replan * SMALL.replan  # decisions at multiples of replan
-    np.testing.assert_array_equal(np.asarray(ra.q7)[:first + 1], np.asarray(rb.q7)[:first + 1])
+    q7a = np.asarray(ra.q7)
+    assert np.ptp(q7a[:first]) > 0.1  # the base moved before the cut: the equality below is not vacuous
+    np.testing.assert_array_equal(q7a[:first + 1], np.asarray(rb.q7)[:first + 1])
     for f in ("J_plus", "J_minus", "J_hold", "direction"):
         np.testing.assert_array_equal(np.asarray(getattr(ra, f))[:first], np.asarray(getattr(rb, f))[:first])
     # ... and that decision sees it: its window's last sample is out of reach for every
@@ -165,8 +160,9 @@ def _plans(r, a, b, q7, k0, settings):
     return jax.vmap(one)(r, a, b, q7)
 
 
+@pytest.mark.e2e  # a float64 compile of the window's grid and the plan: ~18 s CPU cold
 def test_the_window_dp_is_the_best_sequence_of_moves():
-    """Every cell sequence over a window of 3 near samples and 1 far one (the defaults'
+    """Every cell sequence over a window of 2 near samples and 1 far one (the defaults'
     layout, small), in float64, against the DP's choice."""
     with jax.enable_x64(True):
         settings = Settings(method="preview", params=SMALL)
@@ -194,7 +190,7 @@ def test_the_window_dp_is_the_best_sequence_of_moves():
 
 @pytest.mark.parametrize("kw, key", [(dict(window=0), "window"), (dict(window=2.5), "window"),
                                      (dict(replan=True), "replan"), (dict(horizon=-1.0), "horizon"),
-                                     (dict(softness=0.0), "softness")])
+                                     (dict(softness=0.0), "softness"), (dict(window=3, far=1), "window")])
 def test_parameters_are_checked(kw, key):
     with pytest.raises(ValueError, match=f"PreviewParams.{key}"):
         PreviewParams(**kw)
@@ -214,16 +210,16 @@ name = "spline"
 [[group]]
 label = "preview"
 method = "preview"
-window = 3
+window = 2
 far = 1
 replan = 5
 [group.grid]
 horizon = [0.3, 0.6]
 
 [[group]]
-label = "preview, 2 samples"
+label = "preview, 3 samples"
 method = "preview"
-window = 2
+window = 3
 far = 0
 replan = 5
 horizon = 0.4
@@ -234,12 +230,12 @@ horizon = 0.4
 def test_preview_groups_through_the_batch_engine_equal_their_replays():
     sweep = jaxik.parse_sweep(SWEEP)
     built = sweep.build_settings()
-    assert [s.params.horizon for s in built] == [0.3, 0.6, 0.4] and [s.params.window for s in built] == [3, 3, 2]
+    assert [s.params.horizon for s in built] == [0.3, 0.6, 0.4] and [s.params.window for s in built] == [2, 2, 3]
     # One kernel per value of the static window and far: the horizon grid shares one.
     assert [list(g.index) for g in group_settings(built)] == [[0, 1], [2]]
     with jax.enable_x64(True):
         df = jaxik.run_batch("spline", 3, built[:2], seed=2, steps=301, dt=DT, dtype="float64", hold=1.0)
-        assert set(df["horizon"]) == {0.3, 0.6} and (df["window"] == 3).all() and (df["replan"] == 5).all()
+        assert set(df["horizon"]) == {0.3, 0.6} and (df["window"] == 2).all() and (df["replan"] == 5).all()
         reps = replay_rows(sweep.families[0], 2, df["trajectory"].tolist(), [built[s] for s in df["setting"]],
                            steps=301, dt=DT, dtype="float64", hold=1.0)
         for (_, row), rep in zip(df.iterrows(), reps):

@@ -52,7 +52,7 @@ class PreviewParams:
     window: int = param(10, kind="int", range=closed(1, 200), static=True,
                         doc="samples of the path in the look-ahead, the DP's stages (static: a kernel per value)")
     far: int = param(5, kind="int", range=closed(0, 200), static=True,
-                     doc="samples beyond the window's, twice as far apart on cells twice as wide (static)")
+                     doc="samples beyond the window's, twice as far apart on cells twice as wide (static; needs an even window)")
     replan: int = param(15, kind="int", range=closed(1, 10_000), static=True,
                         doc="steps between decisions, which keep their motion in between (static)")
     softness: Float[Array, "*batch"] | float = param(0.03, range=Range(0.0, 1.0, lo_open=True),
@@ -69,6 +69,14 @@ class PreviewParams:
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or isinstance(v, (bool, np.bool_)):
                 raise ValueError(f"PreviewParams.{name} must be an integer, got {v!r}")
+        # The far cells lie at even offsets (2w wide): only after an even number of near
+        # samples do they hold both the base held still and the base at full speed since the
+        # decision (offset window + 2j). After an odd window full speed is off the grid, and
+        # the DP steers into dead ends (measured on seed 11's spline paths, 3 s horizons:
+        # recall 0.77-0.80 with window 9 or 11, 0.985 with 10 or 12).
+        if self.far and self.window % 2:
+            raise ValueError(f"PreviewParams.window must be even when far > 0 (the far cells lie at even offsets), "
+                             f"got window={self.window}, far={self.far}")
         check(self)
 
 
