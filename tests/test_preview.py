@@ -35,6 +35,7 @@ def test_ahead_reads_no_further_than_its_reach():
     assert int(PV.lookahead(Settings(method="preview"), DT)) == 400
 
 
+@pytest.mark.e2e  # one simulate compile of the plan: ~7 s CPU cold (the accessor's clip is checked above, cheaply)
 def test_q7_up_to_k_ignores_the_path_after_k_plus_its_reach():
     # The seed's scenario (NumPy, no compile of its own): the base moves (q7 to about -1.6 m
     # under SMALL, measured) and no stop; one simulate compile serves both runs.
