@@ -2,7 +2,7 @@
 """The preview generator (issue 20): recall and step cost against the horizon.
 
     python benchmarks/bench_preview.py --cost                 # warm cost vs the relay, 256 x 3001, the curve
-    python benchmarks/bench_preview.py --cost --cases 4,10,5 4,10,5,30   # chosen settings only
+    python benchmarks/bench_preview.py --cost --cases 4,4,8 4,10,5,30    # chosen settings only
     python benchmarks/bench_preview.py --recall --seeds 11 12 # recall on held-out seeds, 256 paths a family
 
 ``--cost``: ``jaxik.run_batch`` of ``--paths`` seed_like paths x ``--steps`` steps (float32,
@@ -34,7 +34,7 @@ from pathlib import Path
 
 # The horizon curve, "horizon,window,far[,replan]": near samples 0.2 s apart, far ones 0.4 s (3 s:
 # 0.19 and 0.38 s; with far samples the window must be even).
-CURVE = ("0.6,3,0", "1,5,0", "2,10,0", "3,10,3", "4,10,5", "6,10,10", "8,10,15")
+CURVE = ("0.6,3,0", "1,5,0", "2,10,0", "3,10,3", "4,4,8", "4,10,5", "6,10,10", "8,10,15")
 FAMILIES = ("seed_like", "spline", "workspace")
 
 

@@ -31,7 +31,7 @@ def test_ahead_reads_no_further_than_its_reach():
     a = _step.ahead(lambda j: j, jnp.int32(7), 5)
     assert [int(a.pose(i)) for i in (-3, 0, 2, 5, 6, 100)] == [7, 7, 9, 12, 12, 12]
     assert int(PV.lookahead(Settings(method="preview", params=SMALL), DT)) == REACH
-    # The default: 10 samples 20 steps apart, then 5 samples 40 steps apart (4 s).
+    # The default: 4 samples 20 steps apart, then 8 samples 40 steps apart (4 s).
     assert int(PV.lookahead(Settings(method="preview"), DT)) == 400
 
 

@@ -49,9 +49,9 @@ class PreviewParams:
 
     horizon: Float[Array, "*batch"] | float = param(4.0, range=closed(0.0, 60.0), unit="s",
                                                     doc="look-ahead along the program path at each decision")
-    window: int = param(10, kind="int", range=closed(1, 200), static=True,
+    window: int = param(4, kind="int", range=closed(1, 200), static=True,
                         doc="samples of the path in the look-ahead, the DP's stages (static: a kernel per value)")
-    far: int = param(5, kind="int", range=closed(0, 200), static=True,
+    far: int = param(8, kind="int", range=closed(0, 200), static=True,
                      doc="samples beyond the window's, twice as far apart on cells twice as wide (static; needs an even window)")
     replan: int = param(15, kind="int", range=closed(1, 10_000), static=True,
                         doc="steps between decisions, which keep their motion in between (static)")
