@@ -99,7 +99,17 @@ def _pair_run(method: Method, paths: Path, settings: Settings, steps: int, dt, u
         t = k.astype(dtype) * dt
         active = k <= k_end
         s, pose = locate(paths, k, t, settings.tool_speed)
-        if split is None:
+        if method.lookahead is not None:
+            # A look-ahead step reads its row's program at later steps: the row's pose as
+            # above (the same pose_at, a file row's on the shared table), at step j clipped
+            # to the run's last step, as a sampled trajectory is (jaxik.engine._simulate).
+            def row(c, p, ps, sk, st):
+                def program(j):
+                    j = jnp.minimum(j, steps - 1).astype(jnp.int32)
+                    return pose_at(p, j, j.astype(dtype) * dt, st.tool_speed, shared)[1]
+                return _step.step(c, ps, sk, t, k, st, dt, method, program)
+            new, _, _ = jax.vmap(row)(carry, paths, pose, s, settings)
+        elif split is None:
             new, _, _ = jax.vmap(_step.step, in_axes=(0, 0, 0, None, None, 0, None, None))(
                 carry, pose, s, t, k, settings, dt, method)
         else:
