@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from jaxik.core._compile import float32_cpu_options
 from jaxik.core._program import Pose
 from jaxik.core._run_keys import check_dt_in_dtype, check_run_value
 from jaxik.core._trajectory import Trajectory
@@ -233,7 +234,11 @@ def end_time(path: Path, speed, table: PathTable | None = None):
     return path.total_length / jnp.asarray(speed, path.orientation.a0.dtype)
 
 
-@functools.partial(jax.jit, static_argnums=(1, 4))
+@functools.lru_cache(maxsize=None)
+def _sampler(options: tuple):
+    return jax.jit(_sample, static_argnums=(1, 4), compiler_options=dict(options) or None)
+
+
 def _sample(path: Path, steps: int, dt, speed, batch_ndim: int, table=None):
     dtype = path.orientation.a0.dtype
     t = jnp.arange(steps, dtype=dtype) * dt
@@ -269,5 +274,8 @@ def sample(path: Path, steps: int, dt, speed, table: PathTable | None = None) ->
     if isinstance(path.geometry, FilePath) and table is None:
         raise ValueError("sample: a file family's paths are evaluated on its table: pass table= "
                          "(jaxik.paths.family_table)")
-    tt, r, a, b, s = _sample(path, int(steps), jnp.asarray(dt, dtype), speed, len(batch_shape), table)
+    # The draw's and the steps' compile options (jaxik/core/_compile.py): the same numbers.
+    opts = float32_cpu_options(jnp.dtype(dtype).name, jax.devices()[:1])
+    tt, r, a, b, s = _sampler(tuple(sorted((opts or {}).items())))(
+        path, int(steps), jnp.asarray(dt, dtype), speed, len(batch_shape), table)
     return Trajectory(t=tt, r=r, a=a, b=b, s=s)
