@@ -33,9 +33,18 @@ def _start_poses(family, n, block=2048):
     return jax.tree.map(lambda *x: np.concatenate(x)[:n], *poses)
 
 
-@pytest.mark.parametrize("family", [jaxik.SeedLike(), jaxik.Spline(), jaxik.Workspace(), jaxik.Paper()], ids=lambda f: f.name)
-def test_every_start_is_reachable_and_within_limits(family):
-    n = N if family.name != "paper" else 1
+# The README's layer checks the first 2 000 starts of each generated family; the heavier
+# layer that CI runs after it (-m e2e) checks all N (issue 18 item 5: 0 unclean starts in
+# 10 000 draws), ~10 s more CPU, most of it the workspace family's 32 candidate starts per
+# path. The seed's own family is one path.
+GENERATED = [jaxik.SeedLike(), jaxik.Spline(), jaxik.Workspace()]
+CASES = ([pytest.param(f, 2_000, id=f"{f.name}-2000") for f in GENERATED]
+         + [pytest.param(f, N, id=f"{f.name}-{N}", marks=pytest.mark.e2e) for f in GENERATED]
+         + [pytest.param(jaxik.Paper(), 1, id="paper")])
+
+
+@pytest.mark.parametrize("family,n", CASES)
+def test_every_start_is_reachable_and_within_limits(family, n):
     pose = jax.tree.map(lambda x: np.asarray(x, np.float64), _start_poses(family, n))
     L = np.ones(n)
     q, ok = ref_ik(tuple(pose.r.T), tuple(pose.a.T), tuple(pose.b.T), np.zeros(n), 0.4 * L, 0.7 * L, 0.7 * L, 0.1 * L)

@@ -67,7 +67,9 @@ def _brute(traj, settings, m):
 SHORT = Settings(arm=ArmParams(q7_max=0.13), gen=GeneratorParams(q7_dot=5.0), metric=MetricParams(jump_speed=5.0))
 
 
-@pytest.mark.parametrize("m,T,n_cases", [(1, 10, 10), (2, 7, 8)])
+# Moves of one cell in the README's layer; of up to two cells (refine 2: its own compile of
+# the oracle and the probe table, ~5 s CPU) in the heavier layer CI runs after it.
+@pytest.mark.parametrize("m,T,n_cases", [(1, 10, 10), pytest.param(2, 7, 8, marks=pytest.mark.e2e)])
 def test_oracle_matches_brute_force(m, T, n_cases):
     with jax.enable_x64(True):
         rng = np.random.default_rng(7 + m)

@@ -98,6 +98,7 @@ def test_drive_feasible_matches_a_brute_force_on_tiny_cases():
     assert {(True, True), (True, False), (False, False)} <= kinds
 
 
+@pytest.mark.e2e  # the heavier layer: compiles a relay and an oracle kernel of their own (~7 s CPU)
 def test_drive_feasible_is_sound_on_batch_rows():
     base = Settings()
     rows = jaxik.run_batch("seed_like", 8, [base, dataclasses.replace(base, method="oracle")], seed=3, steps=301,
