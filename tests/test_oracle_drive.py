@@ -36,8 +36,10 @@ def _cases():
     for i in range(6):
         for k0 in rng.choice(160 - T, 3, replace=False):
             sl = slice(int(k0), int(k0) + T)
-            traj = jaxik.Trajectory(t=long.t[i][sl] - long.t[i][sl][0], r=long.r[i][sl], a=long.a[i][sl],
-                                    b=long.b[i][sl], s=long.s[i][sl])
+            # The window's own times from 0 (not the run's times less the first: their float32
+            # differences vary by an ulp between windows, and with them the grid's static size).
+            traj = jaxik.Trajectory(t=np.arange(T, dtype=np.float32) * np.float32(DT), r=long.r[i][sl],
+                                    a=long.a[i][sl], b=long.b[i][sl], s=long.s[i][sl])
             drive = DriveParams(omega_max=np.asarray(rng.uniform(0.4, 4.0, 6)),
                                 v7_max=float(rng.choice([0.2, 0.5])))
             out.append((traj, Settings(tool_speed=1.5, drive=drive)))
