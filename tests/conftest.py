@@ -1,4 +1,5 @@
 import dataclasses
+import importlib.util
 import os
 from pathlib import Path
 
@@ -25,6 +26,17 @@ else:
     os.environ["JAXIK_CACHE"] = "off"
 
 import jaxik  # noqa: E402 - after the host devices and the cache are configured
+
+
+# ---------------------------------------------------------------- the CLI in this process
+@pytest.fixture(scope="session")
+def main():
+    """``run_sweep.py``'s ``main`` loaded in this process (no interpreter start, no compile):
+    for the options and inputs refused before a folder or a kernel exists."""
+    spec = importlib.util.spec_from_file_location("run_sweep_cli", Path(__file__).resolve().parents[1] / "run_sweep.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.main
 
 
 # ---------------------------------------------------------------- shared batches

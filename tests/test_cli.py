@@ -145,14 +145,7 @@ def test_recording_holds_the_runs(finished):
 
 
 # In-process (no interpreter start, no compile): each refusal happens before the folder or a kernel exists.
-@pytest.fixture(scope="module")
-def main():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("run_sweep_cli", ROOT / "run_sweep.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.main
+# main: run_sweep.py's main in this process (tests/conftest.py).
 
 
 def test_existing_folder_is_refused(finished, main, capsys):

@@ -81,15 +81,7 @@ def box(tmp_path_factory):
     return box
 
 
-@pytest.fixture(scope="module")
-def main():
-    """``run_sweep.main`` in this process (for options refused before JAX starts)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("run_sweep_cli", CLI)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.main
+# main: run_sweep.py's main in this process (tests/conftest.py).
 
 
 def slurm_job_id() -> int:

@@ -8,7 +8,6 @@ mission sweep are the end-to-end layer (``-m e2e``)."""
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
@@ -393,12 +392,7 @@ def test_a_run_folders_sweep_reads_its_own_copies(tmp_path, csv):
     assert again.fingerprint() == sw.fingerprint()
 
 
-@pytest.fixture(scope="module")
-def main():
-    spec = importlib.util.spec_from_file_location("run_sweep_cli", ROOT / "run_sweep.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.main
+# main: run_sweep.py's main in this process (tests/conftest.py).
 
 
 @pytest.mark.parametrize("case", ["missing column", "nan", "t not increasing", "not utf-8", "a not unit"])
