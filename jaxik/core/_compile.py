@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import functools
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
+import jax
 import jaxlib
 
 from jaxik.core._registry import Method
@@ -20,8 +22,8 @@ def float32_cpu_options(dtype_name: str, devices: Sequence) -> dict | None:
     names the choice (the user's, or the CLI's, wins) or the jaxlib is not one known to
     take the option; else None (the defaults). Used by the path draw directly (its paths
     are bit-identical under both, checked on every family's tiles; the CLI has drawn with
-    these emitters since it set them for float32 sweeps; they compile it ~30 % faster) and
-    by :func:`kernel_compiler_options` for the steps."""
+    these emitters since it set them for float32 sweeps; they compile it ~30 % faster), by
+    ``jaxik.sample`` (bit-identical too) and by :func:`kernel_compiler_options` for the steps."""
     if dtype_name != "float32" or any(d.platform != "cpu" for d in devices):
         return None
     if "xla_cpu_use_fusion_emitters" in os.environ.get("XLA_FLAGS", ""):
@@ -47,3 +49,16 @@ def kernel_compiler_options(method: Method, dtype_name: str, devices: Sequence) 
     float64, where the legacy emitters compute a wrong tangent (tests/test_gradient.py),
     nor for whole-path solvers (measured separately, benchmarks/bench_oracle.py)."""
     return float32_cpu_options(dtype_name, devices) if method.is_step else None
+
+
+def jit_with(fn: Callable, options: dict | None, *, static_argnums=(), static_argnames=()):
+    """``jax.jit(fn, ...)`` compiled with XLA ``options`` (None: the defaults), one jitted
+    function per (fn, options): for the programs whose options depend on the call's dtype
+    (``jaxik.sample``, ``jaxik.simulate``), so that each keeps its own compile cache."""
+    return _jit(fn, tuple(sorted((options or {}).items())), tuple(static_argnums), tuple(static_argnames))
+
+
+@functools.lru_cache(maxsize=None)
+def _jit(fn, options: tuple, static_argnums: tuple, static_argnames: tuple):
+    return jax.jit(fn, static_argnums=static_argnums, static_argnames=static_argnames,
+                   compiler_options=dict(options) or None)

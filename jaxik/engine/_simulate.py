@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -14,7 +13,7 @@ from jaxtyping import Array, Bool, Float, Int
 from jaxik.core import _registry
 from jaxik.core._registry import Method
 from jaxik.engine import _step
-from jaxik.core._compile import kernel_compiler_options
+from jaxik.core._compile import jit_with, kernel_compiler_options
 from jaxik.core._program import Pose
 from jaxik.engine._metrics import Metrics
 from jaxik.core._params import ArmParams, DriveParams, GeneratorParams, MetricParams, Settings
@@ -65,12 +64,7 @@ def _run(traj: Trajectory, settings: Settings, q7_0, state0=None, last=None, *, 
     engine's options (:func:`jaxik.core._compile.kernel_compiler_options`: for float32
     steps on CPU, the same as the batch kernel's, so that the two programs' rows agree)."""
     opts = kernel_compiler_options(method, jnp.dtype(traj.r.dtype).name, jax.devices()[:1])
-    return _jitted(tuple(sorted((opts or {}).items())))(traj, settings, q7_0, state0, last, method=method)
-
-
-@functools.lru_cache(maxsize=None)
-def _jitted(options: tuple):
-    return jax.jit(_simulate, static_argnames=("method",), compiler_options=dict(options) or None)
+    return jit_with(_simulate, opts, static_argnames=("method",))(traj, settings, q7_0, state0, last, method=method)
 
 
 def _simulate(traj: Trajectory, settings: Settings, q7_0, state0=None, last=None, *, method: Method) -> Run:

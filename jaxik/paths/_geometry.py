@@ -8,14 +8,13 @@ end of the path once it is reached.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from jaxik.core._compile import float32_cpu_options
+from jaxik.core._compile import float32_cpu_options, jit_with
 from jaxik.core._program import Pose
 from jaxik.core._run_keys import check_dt_in_dtype, check_run_value
 from jaxik.core._trajectory import Trajectory
@@ -234,11 +233,6 @@ def end_time(path: Path, speed, table: PathTable | None = None):
     return path.total_length / jnp.asarray(speed, path.orientation.a0.dtype)
 
 
-@functools.lru_cache(maxsize=None)
-def _sampler(options: tuple):
-    return jax.jit(_sample, static_argnums=(1, 4), compiler_options=dict(options) or None)
-
-
 def _sample(path: Path, steps: int, dt, speed, batch_ndim: int, table=None):
     dtype = path.orientation.a0.dtype
     t = jnp.arange(steps, dtype=dtype) * dt
@@ -275,7 +269,6 @@ def sample(path: Path, steps: int, dt, speed, table: PathTable | None = None) ->
         raise ValueError("sample: a file family's paths are evaluated on its table: pass table= "
                          "(jaxik.paths.family_table)")
     # The draw's and the steps' compile options (jaxik/core/_compile.py): the same numbers.
-    opts = float32_cpu_options(jnp.dtype(dtype).name, jax.devices()[:1])
-    tt, r, a, b, s = _sampler(tuple(sorted((opts or {}).items())))(
-        path, int(steps), jnp.asarray(dt, dtype), speed, len(batch_shape), table)
+    run = jit_with(_sample, float32_cpu_options(jnp.dtype(dtype).name, jax.devices()[:1]), static_argnums=(1, 4))
+    tt, r, a, b, s = run(path, int(steps), jnp.asarray(dt, dtype), speed, len(batch_shape), table)
     return Trajectory(t=tt, r=r, a=a, b=b, s=s)
