@@ -224,24 +224,3 @@ def test_summary_intervals():
     assert np.isclose(s.base_travel_mean_hi[0] - 4.5, 2.2622 * 3.02765 / np.sqrt(10), atol=2e-3)
     assert s.base_travel_median.tolist() == [4.5, 11.5]
     assert s.n.tolist() == [10, 4]
-
-
-def test_float32_step_kernels_take_xla_cpus_legacy_emitters(monkeypatch):
-    """The chunk kernel of a float32 per-sample step on CPU compiles with XLA CPU's legacy
-    fusion emitters (the CLI's choice for float32, benchmarks/README.md); never float64
-    (a wrong tangent there), a whole-path solver, or when XLA_FLAGS names the choice."""
-    import jaxlib
-
-    from jaxik.core._compile import LEGACY_FUSION_JAXLIB, kernel_compiler_options
-
-    cpu = jax.devices("cpu")
-    relay, gradient, oracle = (jaxik.methods.get(n) for n in ("relay", "gradient", "oracle"))
-    monkeypatch.delenv("XLA_FLAGS", raising=False)
-    legacy = {"xla_cpu_use_fusion_emitters": False} if jaxlib.__version__.startswith(LEGACY_FUSION_JAXLIB) else None
-    assert kernel_compiler_options(relay, "float32", cpu) == legacy
-    assert kernel_compiler_options(gradient, "float32", cpu) == legacy
-    assert kernel_compiler_options(gradient, "float64", cpu) is None
-    assert kernel_compiler_options(oracle, "float32", cpu) is None
-    for mine in ("--xla_cpu_use_fusion_emitters=true", "--xla_cpu_use_fusion_emitters=false"):
-        monkeypatch.setenv("XLA_FLAGS", mine)
-        assert kernel_compiler_options(gradient, "float32", cpu) is None

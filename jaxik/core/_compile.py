@@ -1,5 +1,6 @@
 """XLA compile options of jaxik's programs (the path draw, the batch kernel's chunks,
-``jaxik.simulate``): XLA CPU's legacy fusion emitters for float32 work on CPU."""
+``jaxik.simulate``): XLA CPU's legacy fusion emitters on CPU, for float32 programs and the
+float64 steps of the methods that list float64."""
 
 from __future__ import annotations
 
@@ -10,21 +11,18 @@ from collections.abc import Callable, Sequence
 import jax
 import jaxlib
 
-from jaxik.core._registry import Method
+from jaxik.core._registry import FLOAT_DTYPES, Method
 
 # The jaxlib releases whose XLA CPU takes the option below (the range pyproject.toml pins):
 # an unknown option fails the compile, so it is asked for only there.
 LEGACY_FUSION_JAXLIB = ("0.10.",)
 
 
-def float32_cpu_options(dtype_name: str, devices: Sequence) -> dict | None:
-    """XLA CPU's legacy fusion emitters for a float32 program on CPU, unless ``XLA_FLAGS``
-    names the choice (the user's, or the CLI's, wins) or the jaxlib is not one known to
-    take the option; else None (the defaults). Used by the path draw directly (its paths
-    are bit-identical under both, checked on every family's tiles; the CLI has drawn with
-    these emitters since it set them for float32 sweeps; they compile it ~30 % faster), by
-    ``jaxik.sample`` (bit-identical too) and by :func:`kernel_compiler_options` for the steps."""
-    if dtype_name != "float32" or any(d.platform != "cpu" for d in devices):
+def legacy_fusion_options(dtype_name: str, devices: Sequence, dtypes: Sequence[str] = ("float32",)) -> dict | None:
+    """XLA CPU's legacy fusion emitters for a program in one of ``dtypes`` on CPU, unless
+    ``XLA_FLAGS`` names the choice (the user's, or the CLI's, wins) or the jaxlib is not one
+    known to take the option; else None (the defaults)."""
+    if dtype_name not in dtypes or any(d.platform != "cpu" for d in devices):
         return None
     if "xla_cpu_use_fusion_emitters" in os.environ.get("XLA_FLAGS", ""):
         return None
@@ -33,22 +31,34 @@ def float32_cpu_options(dtype_name: str, devices: Sequence) -> dict | None:
     return {"xla_cpu_use_fusion_emitters": False}
 
 
+def path_options(dtype_name: str, devices: Sequence) -> dict | None:
+    """:func:`legacy_fusion_options` of the path draw and ``jaxik.sample``, in both float
+    dtypes: their paths are bit-identical under both emitters (every family, in float32 and
+    float64: tests/test_compile.py), the CLI has drawn float32 paths with these emitters
+    since it set them for float32 sweeps, and they compile the draw with ~30 % less CPU."""
+    return legacy_fusion_options(dtype_name, devices, FLOAT_DTYPES)
+
+
 def kernel_compiler_options(method: Method, dtype_name: str, devices: Sequence) -> dict | None:
     """XLA options of one method's program (a chunk kernel, or ``simulate``'s scan): XLA
-    CPU's legacy fusion emitters for a float32 per-sample step on CPU, unless ``XLA_FLAGS``
-    names the choice (the user's, or the CLI's, wins).
+    CPU's legacy fusion emitters for a per-sample step on CPU in the dtypes the method
+    lists (:attr:`jaxik.core._registry.Method.legacy_fusion`: float32 for every step, and
+    float64 for the steps without a tangent), unless ``XLA_FLAGS`` names the choice (the
+    user's, or the CLI's, wins).
 
     Why: the default (new) emitters compile the gradient resolver's forward-mode tangent
     of the IK into per-element calls of outlined functions, scalar code: its step costs
     ~5x the relay's, against ~2x with the legacy emitters (benchmarks/README.md, "The
     gradient resolver"), and they compile a step's program in about half the time
-    (``simulate``'s relay scan: 3.3 against 6.3 s, measured under load). The relay's and
-    the fixed base's rows are bit-identical under both, and ``run_sweep.py`` already
-    compiles every float32 sweep with them, so the library's float32 rows equal the CLI's
-    for every step method (before, the gradient's differed in the last digits). Never for
-    float64, where the legacy emitters compute a wrong tangent (tests/test_gradient.py),
-    nor for whole-path solvers (measured separately, benchmarks/bench_oracle.py)."""
-    return float32_cpu_options(dtype_name, devices) if method.is_step else None
+    (``simulate``'s relay scan: 3.3 against 6.3 s in float32 under load; 2.1-2.5 against
+    4.5-5.0 s in float64). The relay's and the fixed base's float32 rows are bit-identical
+    under both, and ``run_sweep.py`` already compiles every float32 sweep with them, so the
+    library's float32 rows equal the CLI's for every step method. In float64 the relay's,
+    the fixed base's and the preview's rows agree with the default emitters' to the last
+    bit or one ulp (tests/test_compile.py); the gradient keeps the default emitters there,
+    where the legacy ones compute a wrong tangent (tests/test_gradient.py). Never for
+    whole-path solvers (measured separately, benchmarks/bench_oracle.py)."""
+    return legacy_fusion_options(dtype_name, devices, method.legacy_fusion) if method.is_step else None
 
 
 def jit_with(fn: Callable, options: dict | None, *, static_argnums=(), static_argnames=()):

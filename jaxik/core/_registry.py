@@ -53,6 +53,13 @@ A :class:`Method` is one registry entry. The contract:
   :class:`jaxik.core._program.Ahead` whose ``pose(i)`` is the program pose ``i`` steps
   ahead, clipped to ``lookahead`` steps by the engine (:func:`jaxik.engine._step.step`):
   causal by construction (the preview generator). A look-ahead step has no ``stages``.
+- ``legacy_fusion`` (a step's): the dtypes in which its programs compile with XLA CPU's
+  legacy fusion emitters on CPU (:func:`jaxik.core._compile.kernel_compiler_options`;
+  they compile a step about twice as fast). Default float32 only, where every step's rows
+  were checked; a step lists float64 once its float64 rows under them were checked
+  against the default emitters' (tests/test_compile.py, for every method that lists it):
+  the relay, the fixed base and the preview do; the gradient does not (its float64
+  tangent is wrong under them).
 
 The method is static per group: ``Settings.method`` is pytree metadata, so the batch
 engine compiles one kernel per method and runs each chunk's rows of a method through
@@ -76,6 +83,8 @@ from jaxik.core._schema import specs
 # The success levels, weakest first; each is the previous one and more
 # (jaxik.engine._metrics.finalize computes them; docs/method.md, "Success levels").
 LEVELS = ("completed", "clean", "smooth", "drivable")
+# The float dtypes a run computes in (a step's ``legacy_fusion`` may list both).
+FLOAT_DTYPES = ("float32", "float64")
 
 
 class Stages(NamedTuple):
@@ -113,6 +122,7 @@ class Method:
     grid: Callable[[Any, float], int] | None = None
     levels: tuple[str, ...] = LEVELS
     lookahead: Callable[[Any, Any], Any] | None = None
+    legacy_fusion: tuple[str, ...] = ("float32",)
 
     def __post_init__(self):
         if not self.levels or any(lv not in LEVELS for lv in self.levels):
@@ -124,6 +134,8 @@ class Method:
                              "not both or neither")
         if self.lookahead is not None and (self.solve is not None or self.stages is not None):
             raise ValueError(f"method {self.name!r}: a look-ahead is a per-sample step's, without stages")
+        if not set(self.legacy_fusion) <= set(FLOAT_DTYPES):
+            raise ValueError(f"method {self.name!r}: legacy_fusion {self.legacy_fusion!r} must be some of {FLOAT_DTYPES}")
         if self.solve is not None and (self.update is None) != (self.replay_init is None):
             raise ValueError(f"method {self.name!r}: a solver's replay step needs both update and replay_init")
 

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 
 from jaxik.core._params import cast_floats
 from jaxik.core._program import STOP_NONE, STOP_UNREACHABLE, GeneratorOutput, Pose, probe
-from jaxik.core._registry import Method
+from jaxik.core._registry import FLOAT_DTYPES, Method
 from jaxik.methods._relay import GeneratorState, init
 
 
@@ -32,4 +32,4 @@ def _update(state: GeneratorState, pose: Pose, settings, dt):
 
 
 FIXED = Method("fixed", "The fixed base: q7 stays at q7_0 (the seed's section 2 baseline).",
-               init=_init, update=_update)
+               init=_init, update=_update, legacy_fusion=FLOAT_DTYPES)

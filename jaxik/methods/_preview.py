@@ -34,7 +34,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from jaxik.core._params import Settings, cast_floats
 from jaxik.core._program import STOP_DEAD_END, STOP_NONE, STOP_UNREACHABLE, Ahead, GeneratorOutput, Pose, probe
-from jaxik.core._registry import Method
+from jaxik.core._registry import FLOAT_DTYPES, Method
 from jaxik.core._schema import Range, check, closed, param
 
 # The first moves, in the order a tie prefers them: hold, then +x (the relay's tie), then −x.
@@ -314,6 +314,7 @@ PREVIEW = Method(
     "The preview generator: every replan steps, a DP over the program path's next horizon seconds "
     "chooses the base motion −q̇7*, 0 or +q̇7* (jaxik.methods._preview); J_hold / J_plus / J_minus are "
     "the predicted peak J of holding / moving + / moving − over the window.",
-    params=PreviewParams, init=init, update=update, lookahead=lookahead)
+    params=PreviewParams, init=init, update=update, lookahead=lookahead,
+    legacy_fusion=FLOAT_DTYPES)
 
 __all__ = ["PREVIEW", "PreviewParams", "PreviewState", "ik_per_step", "init", "lookahead", "plan", "update"]

@@ -24,7 +24,7 @@ from jaxtyping import Array, Bool, Float
 from jaxik.core._params import ArmParams, GeneratorParams, cast_floats
 from jaxik.core._program import (STOP_DEAD_END, STOP_NONE, STOP_UNREACHABLE, GeneratorOutput, Pose, probe,
                                  probe_total)
-from jaxik.core._registry import Method, Stages
+from jaxik.core._registry import FLOAT_DTYPES, Method, Stages
 
 
 class GeneratorState(NamedTuple):
@@ -125,4 +125,4 @@ _STAGES = Stages(
 )
 
 RELAY = Method("relay", "The seed's relay generator of fig. 7 (jaxik.methods._relay.update); reads Settings.gen.",
-               init=_init, update=_update, stages=_STAGES)
+               init=_init, update=_update, stages=_STAGES, legacy_fusion=FLOAT_DTYPES)

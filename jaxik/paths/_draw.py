@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Int
 
-from jaxik.core._compile import float32_cpu_options
+from jaxik.core._compile import path_options
 from jaxik.core._params import Settings
 from jaxik.core._run_keys import check_dt_in_dtype, check_run_value, hold_seconds
 from jaxik.core._trajectory import Trajectory
@@ -118,7 +118,7 @@ def _family_sampler(fam, dtype_name: str):
             return jax.vmap(lambda k, i: fam.sample(k, dtype, index=i))(keys, ids)
         return jax.vmap(lambda k: fam.sample(k, dtype))(keys)
 
-    return jax.jit(draw, compiler_options=float32_cpu_options(dtype_name, jax.devices()[:1]))
+    return jax.jit(draw, compiler_options=path_options(dtype_name, jax.devices()[:1]))
 
 
 @functools.lru_cache(maxsize=32)

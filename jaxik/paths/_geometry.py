@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from jaxik.core._compile import float32_cpu_options, jit_with
+from jaxik.core._compile import jit_with, path_options
 from jaxik.core._program import Pose
 from jaxik.core._run_keys import check_dt_in_dtype, check_run_value
 from jaxik.core._trajectory import Trajectory
@@ -269,6 +269,6 @@ def sample(path: Path, steps: int, dt, speed, table: PathTable | None = None) ->
         raise ValueError("sample: a file family's paths are evaluated on its table: pass table= "
                          "(jaxik.paths.family_table)")
     # The draw's and the steps' compile options (jaxik/core/_compile.py): the same numbers.
-    run = jit_with(_sample, float32_cpu_options(jnp.dtype(dtype).name, jax.devices()[:1]), static_argnums=(1, 4))
+    run = jit_with(_sample, path_options(jnp.dtype(dtype).name, jax.devices()[:1]), static_argnums=(1, 4))
     tt, r, a, b, s = run(path, int(steps), jnp.asarray(dt, dtype), speed, len(batch_shape), table)
     return Trajectory(t=tt, r=r, a=a, b=b, s=s)
