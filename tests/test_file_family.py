@@ -23,7 +23,6 @@ import jaxik
 from jaxik.batch._table import metrics_columns
 from jaxik.paths import File, PathFileError, read_path, write_path
 from jaxik.paths import _pathfile
-from jaxik.paths._table import file_pose
 from jaxik.runs import _folder
 
 ROOT = Path(__file__).resolve().parents[1]

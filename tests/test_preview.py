@@ -3,7 +3,6 @@ force over every move sequence, its parameters, and preview rows through the bat
 
 from __future__ import annotations
 
-import itertools
 
 import jax
 import jax.numpy as jnp

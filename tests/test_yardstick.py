@@ -8,7 +8,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import reports
 from jaxik.stats import _yardstick as Y
 from jaxik.stats import seed_generator, wilson
 from reports import _summary
