@@ -9,7 +9,7 @@ import numpy as np
 from jaxik import methods
 from jaxik.core._params import DEFAULT_METHOD, Settings
 from jaxik.paths._families import FAMILIES, Orientation
-from jaxik.core._run_keys import RunKeys
+from jaxik.core._run_keys import GROUP_SPECS, RunKeys
 from jaxik.core._schema import (
     INDICATOR_NAMES,
     Range,
@@ -41,6 +41,8 @@ def _default_text(s: Spec) -> str:
         return ", ".join(d)
     if s.kind == "text" and d == ():  # a path family's files: no default
         return "(required)"
+    if s.kind == "int" and isinstance(d, str):  # a group's key: the run-level value (GROUP_SPECS)
+        return d
     if isinstance(d, float) and abs(d - np.pi / 2) < 1e-12:
         return "π/2"
     return repr(d) if isinstance(d, str) else str(d)
@@ -68,6 +70,9 @@ def settings_markdown() -> str:
            "## Run-level keys", "",
            "At the top level of a sweep file only; `run_sweep.py --trajectories/--seed/--dtype` override them.", ""]
     out += _table(specs(RunKeys))
+    out += ["", "## Group-level keys", "",
+            "In a `[[group]]` table, for that group's settings only (the run-level declaration's range).", ""]
+    out += _table(GROUP_SPECS.values())
     out += ["", "## Settings", ""]
     out += _table([s for _, s in leaves(Settings)])
     for m in methods.registered():

@@ -102,7 +102,10 @@ def check_folder(runs: pd.DataFrame, path: Path, fingerprint: str | None = None)
     count = lambda k: meta.get(k) if isinstance(meta.get(k), int) and not isinstance(meta.get(k), bool) else None  # noqa: E731
     fams = meta.get("families")
     rows = count("rows")
-    if rows is None and count("trajectories") is not None and count("settings") is not None and isinstance(fams, list):
+    per = meta.get("setting_trajectories")  # the groups' own counts, where they differ
+    if rows is None and isinstance(per, list) and all(isinstance(n, int) for n in per) and isinstance(fams, list):
+        rows = sum(per) * len(fams)
+    elif rows is None and count("trajectories") is not None and count("settings") is not None and isinstance(fams, list):
         rows = count("trajectories") * count("settings") * len(fams)
     if rows is not None and rows != len(runs):
         raise ReportError(f"{path}: {len(runs):,} rows, but {meta_path} records {rows:,}; the table belongs to "

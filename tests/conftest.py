@@ -76,7 +76,7 @@ GROUPS = {
     # float64 runs of 512 steps through simulate (fixed, relay) and the batch kernel
     "simulate-f64": ("test_batch", "test_reference", "test_metrics_history"),
     # the session's MethodsBatch (relay, oracle, gradient kernels and the oracle's solve)
-    "methods-batch": ("test_methods_batch", "test_not_assessed"),
+    "methods-batch": ("test_methods_batch", "test_not_assessed", "test_group_counts"),
     # the oracle's small grids
     "oracle": ("test_oracle", "test_oracle_drive"),
 }

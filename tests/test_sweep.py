@@ -14,8 +14,10 @@ SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 def test_shipped_sweeps_parse():
     d = load_sweep(SWEEPS / "default.toml")
     assert d.name == "default" and d.trajectories == 1000 and d.steps == 3001
-    assert [s["method"] for s in d.settings] == ["fixed", "relay"] + ["relay"] * 4
-    assert [(s.get("J_th"), s.get("q7_dot")) for s in d.settings[2:]] == [(0.8, 0.15), (0.8, 0.6), (0.95, 0.15), (0.95, 0.6)]
+    assert [s["method"] for s in d.settings] == ["fixed", "relay"] + ["relay"] * 4 + ["gradient", "oracle"]
+    assert [(s.get("J_th"), s.get("q7_dot")) for s in d.settings[2:6]] == [(0.8, 0.15), (0.8, 0.6), (0.95, 0.15), (0.95, 0.6)]
+    # The yardstick (issue 18): gradient and oracle at their defaults on paths 0..255 only.
+    assert d.setting_counts() == (1000,) * 6 + (256, 256) and all(len(s) == 2 for s in d.settings[6:])
     p = load_sweep(SWEEPS / "paper.toml")
     assert [f.name for f in p.families] == ["paper"] and p.dtype == "float64"
     r = load_sweep(SWEEPS / "robustness.toml")
@@ -140,3 +142,59 @@ def test_the_cli_picks_legacy_fusion_only_for_float32_sweeps():
     # Never for float64 (a wrong forward-mode tangent there, tests/test_gradient.py).
     f64 = parse_sweep("trajectories = 10\nsteps = 100\ndtype = \"float64\"\n")
     assert fast_compile_flags(f64, "") == "" and fast_compile_flags(f64, "-x") == "-x"
+
+
+# ---------------------------------------------------------------- a group's own trajectories
+GROUPS = """
+trajectories = 10
+[[group]]
+method = "fixed"
+[[group]]
+method = "relay"
+[group.grid]
+J_th = [0.8, 0.9]
+[[group]]
+method = "oracle"
+trajectories = 4
+"""
+
+
+def test_a_group_runs_its_own_trajectories_and_an_override_cuts_them():
+    sw = parse_sweep(GROUPS)
+    assert sw.setting_counts() == (10, 10, 10, 4) and not sw.uniform
+    assert all("trajectories" not in s for s in sw.settings)  # a group's count is no setting
+    cut = parse_sweep(GROUPS, overrides={"trajectories": 3})  # --trajectories 3: every group at most 3
+    assert cut.setting_counts() == (3, 3, 3, 3) and cut.uniform and cut.counts == ()
+    assert parse_sweep(GROUPS, overrides={"trajectories": 5}).setting_counts() == (5, 5, 5, 4)
+    assert parse_sweep(GROUPS, overrides={"trajectories": 50}).setting_counts() == (50, 50, 50, 4)
+    # All groups at the run-level count: the same sweep (and fingerprint) as without the key.
+    same = GROUPS.replace("trajectories = 4", "trajectories = 10")
+    assert parse_sweep(same).fingerprint() == parse_sweep(GROUPS.replace("trajectories = 4\n", "")).fingerprint()
+    assert parse_sweep(GROUPS).fingerprint() != parse_sweep(GROUPS.replace("trajectories = 4", "trajectories = 5")).fingerprint()
+
+
+@pytest.mark.parametrize(
+    "value, match",
+    [
+        ("11", r"group\[2\].trajectories = 11: more than the run-level trajectories = 10"),  # just above
+        ("0", r"group\[2\].trajectories = 0: out of range, must lie in \[1, 2147483647\]"),
+        ("2.5", r"group\[2\].trajectories = 2.5: must be an integer"),
+        ("true", r"group\[2\].trajectories = True: must be an integer"),
+        ("'all'", r"group\[2\].trajectories = 'all': must be an integer"),
+    ],
+)
+def test_a_bad_group_count_names_the_group_key_and_value(value, match):
+    with pytest.raises(SweepError, match=match) as err:
+        parse_sweep(GROUPS.replace("trajectories = 4", f"trajectories = {value}"), "sweeps/bad.toml")
+    assert str(err.value).startswith("sweeps/bad.toml: ")
+    assert parse_sweep(GROUPS.replace("trajectories = 4", "trajectories = 10")).uniform  # just inside: all of them
+
+
+def test_a_group_count_is_refused_where_it_is_no_group_key():
+    with pytest.raises(SweepError, match=r"unknown key 'settings.trajectories'"):
+        parse_sweep("[settings]\ntrajectories = 3\n")
+    with pytest.raises(SweepError, match=r"unknown key 'group\[0\].grid.trajectories'"):
+        parse_sweep("[[group]]\n[group.grid]\ntrajectories = [3, 4]\n")
+    # The default (no run-level key): a group's count is at most the declared 256.
+    with pytest.raises(SweepError, match=r"group\[0\].trajectories = 257: more than the run-level trajectories = 256"):
+        parse_sweep("[[group]]\ntrajectories = 257\n")

@@ -90,17 +90,33 @@ def _settings_frame(settings) -> pd.DataFrame:
 class BatchPlan:
     """Which rows a sweep has and how they are cut into chunks.
 
-    Row ``r`` is trajectory ``r % n_paths`` under setting ``r // n_paths``. Chunk ``c``
-    holds rows ``[c·chunk_size, (c+1)·chunk_size)``.
+    Setting ``s`` runs trajectories ``0..n_s-1`` (``counts[s]``; None: every setting runs
+    ``n_paths``) as the rows ``offsets[s] .. offsets[s] + n_s - 1``, in setting order:
+    row ``r`` of setting ``s`` is trajectory ``r - offsets[s]``. With every ``n_s`` equal
+    to ``n_paths`` this is row ``r`` = trajectory ``r % n_paths`` under setting
+    ``r // n_paths``, the same rows, chunks and parts as a plan without counts. Chunk
+    ``c`` holds rows ``[c·chunk_size, (c+1)·chunk_size)``.
     """
 
     n_paths: int
     n_settings: int
     chunk_size: int
+    counts: tuple[int, ...] | None = None
+
+    def setting_counts(self) -> np.ndarray:
+        """Trajectories per setting."""
+        if self.counts is None:
+            return np.full(self.n_settings, self.n_paths, np.int64)
+        return np.asarray(self.counts, np.int64)
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """The first row of each setting."""
+        return np.concatenate([[0], np.cumsum(self.setting_counts())[:-1]]).astype(np.int64)
 
     @property
     def n_rows(self) -> int:
-        return self.n_paths * self.n_settings
+        return int(self.setting_counts().sum())
 
     @property
     def n_chunks(self) -> int:
@@ -109,11 +125,34 @@ class BatchPlan:
     def rows(self, chunk: int) -> np.ndarray:
         return np.arange(chunk * self.chunk_size, min((chunk + 1) * self.chunk_size, self.n_rows))
 
+    def setting(self, rows: np.ndarray) -> np.ndarray:
+        """The setting index of each row."""
+        return np.searchsorted(self.offsets, np.asarray(rows), side="right") - 1
 
-def make_plan(n_paths: int, n_set: int, chunk_size: int) -> BatchPlan:
+    def trajectory(self, rows: np.ndarray) -> np.ndarray:
+        """The trajectory id of each row (the same ids in every setting and family)."""
+        rows = np.asarray(rows)
+        return rows - self.offsets[self.setting(rows)]
+
+
+def make_plan(n_paths: int, n_set: int, chunk_size: int, counts=None) -> BatchPlan:
     """A plan whose chunks are no larger than the whole batch (a small sweep is not
-    padded up to a large default chunk)."""
-    return BatchPlan(n_paths, n_set, max(1, min(chunk_size, n_paths * n_set)))
+    padded up to a large default chunk). ``counts``: trajectories per setting (each in
+    ``1..n_paths``), None when every setting runs ``n_paths``; counts all equal to
+    ``n_paths`` give the plan without counts."""
+    if counts is not None:
+        counts = tuple(int(n) for n in counts)
+        if len(counts) != n_set:
+            raise ValueError(f"counts: {len(counts)} trajectory counts for {n_set} settings; one per setting")
+        for i, n in enumerate(counts):
+            check_run_value(f"counts[{i}]", "trajectories", n)
+            if n > n_paths:
+                raise ValueError(f"counts[{i}] = {n}: more than n_paths = {n_paths}; a setting runs trajectories "
+                                 "0..n-1 of the n_paths")
+        if all(n == n_paths for n in counts):
+            counts = None
+    plan = BatchPlan(n_paths, n_set, 1, counts)
+    return BatchPlan(n_paths, n_set, max(1, min(chunk_size, plan.n_rows)), counts)
 
 
 def validate(n_paths, steps, dt, chunk_size, unroll=DEFAULT_UNROLL, dtype_name: str | None = None):
@@ -147,7 +186,8 @@ def chunk_columns(family, plan: BatchPlan, chunk: int, groups: list[MethodGroup]
     if isinstance(groups, Settings):
         groups = group_settings(groups)
     rows = plan.rows(chunk)
-    done = run_chunk(family, rows, plan.n_paths, groups, seed=seed, steps=steps, dt=dt, dtype_name=dtype_name,
+    trajectory, setting = plan.trajectory(rows), plan.setting(rows)
+    done = run_chunk(family, trajectory, setting, groups, seed=seed, steps=steps, dt=dt, dtype_name=dtype_name,
                      unroll=unroll, devices=devices, hold=hold_seconds(hold), tile=tile)
     extra_names = list(dict.fromkeys(n for g in groups for n in g.method.metrics))
     pieces: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
@@ -165,7 +205,7 @@ def chunk_columns(family, plan: BatchPlan, chunk: int, groups: list[MethodGroup]
     out = {k: _combine(rows.size, p, dtype_name) for k, p in pieces.items() if k not in extra_names}
     for k in extra_names:  # one type in every chunk, whichever methods it holds
         out[k] = _extra_column(rows.size, pieces.get(k, []), dtype_name, k in text)
-    return {"row": rows, "trajectory": rows % plan.n_paths, "setting": rows // plan.n_paths, **out}
+    return {"row": rows, "trajectory": trajectory, "setting": setting, **out}
 
 
 def _combine(n: int, pieces: list[tuple[np.ndarray, np.ndarray]], dtype_name: str) -> np.ndarray:
@@ -220,6 +260,7 @@ def iter_batch(
     devices: Sequence | None = None,
     unroll: int = DEFAULT_UNROLL,
     hold: float | None = None,
+    counts: Sequence[int] | None = None,
 ) -> Iterator[tuple[int, pd.DataFrame]]:
     """Yield ``(chunk index, runs table of that chunk)`` as each chunk finishes.
 
@@ -237,7 +278,7 @@ def iter_batch(
         use_host_devices()
     settings = Settings() if settings is None else settings
     groups = group_settings(settings)
-    plan = make_plan(int(n_paths), _total_settings(groups), int(chunk_size))
+    plan = make_plan(int(n_paths), _total_settings(groups), int(chunk_size), counts)
     scols = _settings_frame(settings)
     todo = range(plan.n_chunks) if chunks is None else chunks
     for c in todo:
@@ -271,6 +312,7 @@ def run_batch(
     unroll: int = DEFAULT_UNROLL,
     progress: Callable[[int, int], None] | None = None,
     hold: float | None = None,
+    counts: Sequence[int] | None = None,
 ) -> pd.DataFrame:
     """Simulate ``n_paths`` random paths of ``family`` under every setting; one row per pair.
 
@@ -292,18 +334,22 @@ def run_batch(
         devices: the devices to shard over (default: all local devices).
         unroll: time steps unrolled per scan iteration.
         progress: called as ``progress(rows_done, rows_total)`` after each chunk.
+        counts: trajectories per setting, each in ``1..n_paths`` (a sweep group's
+            ``trajectories``): setting ``s`` runs trajectories ``0..counts[s]-1``, the same
+            ids (and rows) as in a run where it has all ``n_paths`` (default: all).
 
     Returns:
-        A DataFrame with one row per (trajectory, setting): ``row``, ``trajectory``,
+        A DataFrame with one row per (trajectory, setting) of the plan: ``row``, ``trajectory``,
         ``family``, ``seed``, ``setting``, every setting as a column and every metric as a
         column (names in :mod:`jaxik.batch._table`).
     """
     parts = []
     done = 0
     for _, df in iter_batch(family, n_paths, settings, seed=seed, steps=steps, dt=dt, dtype=dtype,
-                            chunk_size=chunk_size, devices=devices, unroll=unroll, hold=hold):
+                            chunk_size=chunk_size, devices=devices, unroll=unroll, hold=hold, counts=counts):
         if not parts:  # inputs are valid once the first chunk is back
-            total = n_paths * _total_settings(group_settings(Settings() if settings is None else settings))
+            n_set = _total_settings(group_settings(Settings() if settings is None else settings))
+            total = make_plan(int(n_paths), n_set, int(chunk_size), counts).n_rows
         parts.append(df)
         done += len(df)
         if progress is not None:

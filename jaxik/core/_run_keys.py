@@ -9,7 +9,7 @@ and of :func:`jaxik.run_batch`'s arguments (``n_paths`` is ``trajectories``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -52,6 +52,15 @@ class RunKeys:
 
 
 RUN_SPECS = {s.key: s for s in specs(RunKeys)}
+# Run-level keys a [[group]] may give for its own settings (issue 18 item 3: the oracle on a
+# subset of the paths): the run-level declaration with the group's meaning, so its range and
+# check are that one declaration's; a group's value is at most the run-level value
+# (jaxik.runs._sweep checks it and cuts it to a --trajectories override).
+GROUP_SPECS = {"trajectories": replace(
+    RUN_SPECS["trajectories"], default="the run-level value",
+    doc="this group's settings run trajectories 0..n-1 of each family (the ids every group shares, so rows "
+        "pair by family and trajectory); at most the run-level trajectories; a --trajectories override below "
+        "it cuts it there")}
 # The run-level keys that run_sweep.py overrides with a flag of the same name (--trajectories, ...).
 OVERRIDE_KEYS = ("trajectories", "seed", "dtype")
 

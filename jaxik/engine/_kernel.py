@@ -172,13 +172,13 @@ def _chunk_runner(method: Method, steps: int, dt: float, dtype_name: str, unroll
 
 
 def run_chunk(
-    family, rows: np.ndarray, n_paths: int, groups: Sequence[MethodGroup], *, seed: int, steps: int,
+    family, trajectory: np.ndarray, setting: np.ndarray, groups: Sequence[MethodGroup], *, seed: int, steps: int,
     dt: float, dtype_name: str, unroll: int = DEFAULT_UNROLL, devices: Sequence | None = None,
     hold: float = math.inf, tile: int | None = None,
 ) -> list[tuple[np.ndarray, Metrics, dict] | None]:
-    """Compute rows ``rows`` (row r: trajectory ``r % n_paths`` under setting ``r // n_paths``
-    of the whole list the groups index); returns, per group, ``(positions in rows, Metrics,
-    extras)`` as host arrays (None for a group with no row here).
+    """Compute the rows ``(trajectory[i], setting[i])`` (a setting index into the whole list
+    the groups index; the plan's rows, :class:`jaxik.batch.BatchPlan`); returns, per group,
+    ``(positions in the rows, Metrics, extras)`` as host arrays (None for a group with no row here).
 
     The rows of each method go through that method's kernel only, ``tile`` rows per
     device at a time (default :data:`TILE`, :data:`SOLVER_TILE` for whole-path solvers).
@@ -186,11 +186,11 @@ def run_chunk(
     the latest at step ``steps - 1`` (inf: every row runs ``steps``).
     """
     devices = tuple(jax.local_devices() if devices is None else devices)
-    setting = rows // n_paths
+    trajectory, setting = np.asarray(trajectory), np.asarray(setting)
     n_total = sum(len(g.index) for g in groups)
     # Each trajectory of the chunk drawn once (its settings share it), on the one draw
     # program; the kernels take the drawn paths.
-    traj_ids, where = np.unique(rows % n_paths, return_inverse=True)
+    traj_ids, where = np.unique(trajectory, return_inverse=True)
     pool = concurrent.futures.ThreadPoolExecutor(len(groups) + 1)
     drawing = pool.submit(_draw, family, seed, traj_ids, dtype_name)
     # The family's shared table (the file family's; built on the host once per run), put on
@@ -215,7 +215,7 @@ def run_chunk(
         # chunk size and the device count, so every row goes through the same compiled
         # code on the same shapes and computes bit-identically wherever it falls (XLA's
         # vectorised loops and fusions depend on the shape: issue 10 item 10).
-        r = rows[mine]
+        r = trajectory[mine]
         per_call = (tile or (TILE if method.is_step else SOLVER_TILE)) * n_dev
         size = math.ceil(r.size / per_call) * per_call
         pos = np.concatenate([mine, np.full(size - r.size, mine[-1])])  # row positions in the chunk

@@ -217,6 +217,16 @@ def _table(head, cols) -> list[str]:
     return [line(head), "  ".join("-" * w for w in widths), *map(line, cols)]
 
 
+
+def plan_shape(sweep) -> str:
+    """``"1000 trajectories x 6 settings"``; with groups' own counts, one term per count in
+    sweep order: ``"(1000 trajectories x 6 settings + 256 x 2)"``."""
+    by: dict[int, int] = {}
+    for n in sweep.setting_counts():
+        by[n] = by.get(n, 0) + 1
+    terms = [f"{n} trajectories x {k} settings" if i == 0 else f"{n} x {k}" for i, (n, k) in enumerate(by.items())]
+    return terms[0] if len(terms) == 1 else f"({' + '.join(terms)})"
+
 def summary_text(result: SweepResult) -> str:
     """The terminal tables of a finished run, led by the yardstick when the sweep has an
     oracle (:func:`jaxik.stats._yardstick.sentence`, one line per family); then the
@@ -250,7 +260,7 @@ def summary_text(result: SweepResult) -> str:
     nf = len(sweep.families)
     rate = f"; {stats['steps_per_s'] / 1e6:.2f} M trajectory-steps/s" if stats.get("steps_per_s") else ""
     folders = [result.out / d for d in ("figures", PARTS) if (result.out / d).is_dir()]
-    lines += ["", f"{len(result.runs)} rows ({sweep.trajectories} trajectories x {len(sweep.settings)} settings x "
+    lines += ["", f"{len(result.runs)} rows ({plan_shape(sweep)} x "
               f"{nf} famil{'y' if nf == 1 else 'ies'}), {sweep.steps} steps each, in {result.wall_s:.1f} s{rate}",
               f"written to {terminal_text(result.out)}/:", *(f"  {terminal_text(p)}" for p in result.files),
               *(f"  {terminal_text(p)}/ ({sum(1 for _ in p.iterdir())} files)" for p in folders)]

@@ -63,7 +63,10 @@ class Task:
 
 
 def sweep_plan(sweep: Sweep):
-    return make_plan(sweep.trajectories, len(sweep.settings), sweep.chunk_size)
+    """The sweep's rows and chunks (:class:`jaxik.batch.BatchPlan`), per family: each
+    setting's rows are its group's trajectories (:meth:`Sweep.setting_counts`)."""
+    return make_plan(sweep.trajectories, len(sweep.settings), sweep.chunk_size,
+                     None if sweep.uniform else sweep.setting_counts())
 
 
 def tasks(sweep: Sweep) -> list[Task]:
@@ -185,7 +188,8 @@ def merge(out: FsPath, sweep: Sweep) -> None:
         spec, why = bad[0]
         raise RunError(f"{out}: {len(bad)} part(s) cannot be merged, e.g. {spec.name} ({why}); "
                        f"complete them with --resume {out}")
-    check = _parts.RowCheck([f.name for f in sweep.families], len(sweep.settings), sweep.trajectories)
+    check = _parts.RowCheck([f.name for f in sweep.families], len(sweep.settings), sweep.trajectories,
+                            counts=sweep.setting_counts())
     tmp = out / "runs.parquet.tmp"
     writer = None
     try:

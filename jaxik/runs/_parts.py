@@ -135,13 +135,20 @@ def forget_part(parts_dir, spec: PartSpec) -> None:
 class RowCheck:
     """Counts the rows of a table as it streams by: exactly one per (family, setting, trajectory).
 
+    Setting ``s`` has trajectories ``0..counts[s]-1`` (default: ``n_trajectories`` each).
     One byte per expected row, so the check of a merge never holds the table itself.
     """
 
-    def __init__(self, families: Iterable[str], n_settings: int, n_trajectories: int):
+    def __init__(self, families: Iterable[str], n_settings: int, n_trajectories: int,
+                 counts: Iterable[int] | None = None):
         self.families = {str(f): i for i, f in enumerate(families)}
         self.n_settings, self.n_trajectories = int(n_settings), int(n_trajectories)
-        self.seen = np.zeros(len(self.families) * self.n_settings * self.n_trajectories, np.uint8)
+        self.counts = (np.full(self.n_settings, self.n_trajectories, np.int64) if counts is None
+                       else np.asarray(list(counts), np.int64))
+        # A family's rows in setting order, as the plan lays them out (jaxik.batch.BatchPlan).
+        self.offsets = np.concatenate([[0], np.cumsum(self.counts)]).astype(np.int64)
+        self.per_family = int(self.offsets[-1])
+        self.seen = np.zeros(len(self.families) * self.per_family, np.uint8)
 
     def add(self, family, setting, trajectory) -> None:
         family = np.asarray(family, dtype=object)
@@ -151,24 +158,33 @@ class RowCheck:
         unknown = names - set(self.families)
         if unknown:
             raise FolderError(f"runs table: unexpected family {sorted(map(str, unknown))[0]!r}; expected {list(self.families)}")
-        for what, v, n in (("setting", setting, self.n_settings), ("trajectory", trajectory, self.n_trajectories)):
-            out = (v < 0) | (v >= n)
-            if np.any(out):
-                raise FolderError(f"runs table: {what} {int(v[out][0])} outside [0, {n})")
+        out = (setting < 0) | (setting >= self.n_settings)
+        if np.any(out):
+            raise FolderError(f"runs table: setting {int(setting[out][0])} outside [0, {self.n_settings})")
+        n = self.counts[setting]
+        out = (trajectory < 0) | (trajectory >= n)
+        if np.any(out):
+            i = int(np.flatnonzero(out)[0])
+            raise FolderError(f"runs table: trajectory {int(trajectory[i])} outside [0, {int(n[i])})"
+                              + (f" of setting {int(setting[i])}" if not self._equal else ""))
         fam = np.zeros(family.shape, np.int64)
         for name, i in self.families.items():
             fam[family == name] = i
-        key = (fam * self.n_settings + setting) * self.n_trajectories + trajectory
+        key = fam * self.per_family + self.offsets[setting] + trajectory
         uniq, counts = np.unique(key, return_counts=True)
         dup = uniq[(counts > 1) | (self.seen[uniq] > 0)]
         if dup.size:
             raise FolderError(f"runs table: row {self._describe(int(dup[0]))} appears more than once")
         self.seen[uniq] = 1
 
+    @property
+    def _equal(self) -> bool:
+        return bool(np.all(self.counts == self.n_trajectories))
+
     def _describe(self, key: int) -> str:
-        f, rest = divmod(key, self.n_settings * self.n_trajectories)
-        s, t = divmod(rest, self.n_trajectories)
-        return f"(family {list(self.families)[f]!r}, setting {s}, trajectory {t})"
+        f, rest = divmod(key, self.per_family)
+        s = int(np.searchsorted(self.offsets, rest, side="right") - 1)
+        return f"(family {list(self.families)[f]!r}, setting {s}, trajectory {rest - int(self.offsets[s])})"
 
     def finish(self) -> int:
         """The row count, or :class:`FolderError` naming the first missing row."""

@@ -26,6 +26,8 @@ def write_meta(out: FsPath, sweep: Sweep, extra: dict) -> dict:
         "settings": len(sweep.settings), "families": [f.name for f in sweep.families],
         "steps": sweep.steps, "dt": sweep.dt, "chunk_size": sweep.chunk_size, "hold": sweep.hold,
     })
+    if not sweep.uniform:  # the groups' own trajectories (ids 0..n-1 of each family), one per setting
+        meta["setting_trajectories"] = list(sweep.setting_counts())
     meta.update(extra)
     tmp = meta_path.with_suffix(".tmp")
     write_file(tmp, json.dumps(meta, indent=2, default=str))  # never through a link

@@ -51,13 +51,15 @@ def _difference(out: FsPath, sweep: Sweep) -> str:
         theirs = folder_sweep(out)
     except (SweepError, RunError, ValueError, OSError):  # a folder that says nothing more
         return ""
-    for f in ("seed", "trajectories", "dt", "steps", "dtype", "chunk_size", "hold", "families", "settings"):
+    for f in ("seed", "trajectories", "dt", "steps", "dtype", "chunk_size", "hold", "families", "settings", "counts"):
         a, b = getattr(theirs, f), getattr(sweep, f)
         if a != b:
             if f == "settings" and len(a) == len(b):
                 i = next(i for i, (x, y) in enumerate(zip(a, b)) if x != y)
                 k = next(k for k in sorted(set(a[i]) | set(b[i])) if a[i].get(k) != b[i].get(k))
                 return f"; setting {i} differs in {k}: {a[i].get(k)!r} in the folder, {b[i].get(k)!r} here"
+            if f == "counts":  # the groups' trajectories
+                a, b, f = theirs.setting_counts(), sweep.setting_counts(), "the settings' trajectories"
             shown = (lambda v: f"{len(v)} settings") if f == "settings" else repr
             return f"; {f} differs: {shown(a)} in the folder, {shown(b)} here"
     return ""

@@ -89,23 +89,24 @@ def _duration(s: float) -> str:
 
 def estimate(n_trajectories: int, n_settings: int, steps: int, dtype: str = "float32", *,
              n_families: int = 1, grid_rows: int = 0, grid_cells: int = 0, devices: int | None = None,
-             grid_work: int | None = None) -> Estimate:
+             grid_work: int | None = None, counts=None) -> Estimate:
     """Rows, memory and time of a run from its plan (plain integer arithmetic, no arrays).
 
-    ``grid_rows`` of the settings (per trajectory and family) are a solver's, on a grid of
-    at most ``grid_cells`` cells per step (``grid_work``: the sum of their cells per step,
-    default ``grid_rows · grid_cells``); each of the ``devices`` (default: one per core)
-    holds one row's grid at a time."""
-    paths = int(n_trajectories) * int(n_families)
-    rows = paths * int(n_settings)
-    work = paths * (int(grid_rows) * int(grid_cells) if grid_work is None else int(grid_work))
+    ``counts``: the trajectories of each setting (a group's ``trajectories``; default
+    ``n_trajectories`` each). ``grid_rows`` of each family's rows are a solver's, on a grid
+    of at most ``grid_cells`` cells per step (``grid_work``: the sum of their cells per
+    step, default ``grid_rows · grid_cells``); each of the ``devices`` (default: one per
+    core) holds one row's grid at a time."""
+    per_family = int(n_trajectories) * int(n_settings) if counts is None else sum(int(n) for n in counts)
+    rows = per_family * int(n_families)
+    work = int(n_families) * (int(grid_rows) * int(grid_cells) if grid_work is None else int(grid_work))
     grid_s = work * int(steps) / GRID_CELLS_PER_S
     itemsize = 4 if dtype == "float32" else 8
     devices = devices or os.cpu_count() or 1
     memory = (BASE_BYTES + rows * ROW_BYTES + int(n_settings) * SETTING_BYTES
               + int(grid_cells) * GRID_CELL_NUMBERS * itemsize * devices)
     rate = STEPS_PER_S.get(dtype, STEPS_PER_S["float64"])
-    step_s = (rows - paths * int(grid_rows)) * int(steps) / rate
+    step_s = (rows - int(n_families) * int(grid_rows)) * int(steps) / rate
     return Estimate(rows, int(n_settings), int(steps), dtype, memory, step_s + grid_s, grid_s, int(grid_cells))
 
 
@@ -115,22 +116,25 @@ def check_plan(sweep, *, max_rows: int | None = None, memory: int | None = None)
     of the solvers' grids (:attr:`jaxik.core._registry.Method.grid`); a :class:`SizeWarning`
     says when a grid makes its part of the time far larger than the rest."""
     dims = (sweep.trajectories, len(sweep.settings), sweep.steps, sweep.dtype)
-    est = estimate(*dims, n_families=len(sweep.families))
+    counts = sweep.setting_counts()
+    est = estimate(*dims, n_families=len(sweep.families), counts=counts)
     check_size(est, max_rows=max_rows, memory=memory, n_trajectories=sweep.trajectories)
     by_method: dict[str, list] = {}
-    for st in sweep.build_settings():
-        by_method.setdefault(st.method, []).append(st)
+    for st, n in zip(sweep.build_settings(), counts):
+        by_method.setdefault(st.method, []).append((st, n))
     solvers = {m: sts for m, sts in by_method.items() if _registry.get(m).grid is not None}
     if not solvers:
         return est
-    cells = [(len(sts), int(_registry.get(m).grid(stack_settings(sts), float(sweep.dt))), m)
+    # (the solver's rows per family, its grid's cells per step, the method)
+    cells = [(sum(n for _, n in sts), int(_registry.get(m).grid(stack_settings([st for st, _ in sts]),
+                                                               float(sweep.dt))), m)
              for m, sts in solvers.items()]
     widest = max(c for _, c, _ in cells)
     if widest > MAX_IDS:
         raise SizeError(f"{sweep.path}: a solver's grid of {widest:,} cells per step: at most {MAX_IDS:,} (cell indices "
                         "are int32); make the grid coarser (a larger q7_dot or dt, a smaller q7_max or oracle_refine)")
     est = estimate(*dims, n_families=len(sweep.families), grid_rows=sum(n for n, _, _ in cells), grid_cells=widest,
-                   grid_work=sum(n * c for n, c, _ in cells))
+                   grid_work=sum(n * c for n, c, _ in cells), counts=counts)
     check_size(est, max_rows=max_rows, memory=memory, n_trajectories=sweep.trajectories)
     rest = est.seconds - est.grid_seconds
     if est.grid_seconds > GRID_WARN_S and est.grid_seconds > GRID_WARN_FACTOR * rest:

@@ -34,6 +34,11 @@ with the sweep's seed.
     [group.random]
     dq7 = { dist = "loguniform", low = 0.002, high = 0.05, count = 3 }
 
+    [[group]]
+    label = "oracle"
+    method = "oracle"
+    trajectories = 256               # this group's settings run trajectories 0..255 only
+
 Everything is checked before anything is compiled; errors name the file, the key and
 the value (:class:`SweepError`, a ``ValueError``).
 """
@@ -60,7 +65,7 @@ from jaxik.runs._folder import check_name, input_copies
 from jaxik.paths._families import FAMILIES, File, Orientation, family_from_name
 from jaxik.core._params import DEFAULT_METHOD, Settings
 from jaxik.core import _registry as _methods
-from jaxik.core._run_keys import MAX_STEPS, RUN_SPECS, check_dt_in_dtype
+from jaxik.core._run_keys import GROUP_SPECS, MAX_STEPS, RUN_SPECS, check_dt_in_dtype
 from jaxik.core._text import check_label
 from jaxik.core._schema import check_value, leaves, specs
 from jaxik.batch._table import settings_from
@@ -85,7 +90,7 @@ def setting_keys() -> dict[str, tuple]:
 
 DEFAULT_HOLD = RUN_SPECS["hold"].default
 SECTION_KEYS = {"family", "families", "group", "grid", "random", "settings"}
-GROUP_KEYS = {"label", "grid", "random"}
+GROUP_KEYS = {"label", "grid", "random", *GROUP_SPECS}
 RANDOM_KEYS = {"dist", "low", "high", "count"}
 # Settings are expanded into Python dicts and Settings (measured < 4 KB each, see
 # jaxik.runs._size.SETTING_BYTES): 10**6 of them stay within a few GB.
@@ -110,18 +115,32 @@ class Sweep:
     source: str  # the TOML text
     path: str
     hold: float = DEFAULT_HOLD  # s after each path's end (inf: every run lasts `duration`)
+    # Trajectories of each setting (its group's `trajectories`): setting i runs ids
+    # 0..counts[i]-1 of every family; () = every setting runs all `trajectories`.
+    counts: tuple = ()
 
     @property
     def duration(self) -> float:
         return (self.steps - 1) * self.dt
+
+    def setting_counts(self) -> tuple[int, ...]:
+        """The trajectories of each setting (ids ``0..n-1`` of every family)."""
+        return self.counts or (self.trajectories,) * len(self.settings)
+
+    @property
+    def uniform(self) -> bool:
+        """Every setting runs all ``trajectories`` (the plan of a sweep without group counts)."""
+        return all(n == self.trajectories for n in self.setting_counts())
 
     def build_settings(self) -> list[Settings]:
         return [to_settings(s) for s in self.settings]
 
     def fingerprint(self) -> str:
         """A hash of everything that determines the results (for resume and multi-process checks)."""
-        text = repr((self.seed, self.trajectories, self.dt, self.steps, self.dtype, self.chunk_size,
-                     self.hold, self.families, [sorted((k, repr(v)) for k, v in s.items()) for s in self.settings]))
+        key = (self.seed, self.trajectories, self.dt, self.steps, self.dtype, self.chunk_size,
+               self.hold, self.families, [sorted((k, repr(v)) for k, v in s.items()) for s in self.settings])
+        # Per-setting counts only where some differ: a sweep without them keeps its fingerprint.
+        text = repr(key if self.uniform else (*key, self.setting_counts()))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -175,12 +194,13 @@ def _random_values(file, where, key, spec, rng):
     return [float(v) for v in vals]
 
 
-def _axes(file: str, prefix: str, table: dict, rng) -> tuple[dict, list[tuple[str, list]]]:
-    """Fixed values and the (key, values) axes of one group."""
+def _axes(file: str, prefix: str, table: dict, rng, group: bool = False) -> tuple[dict, list[tuple[str, list]]]:
+    """Fixed values and the (key, values) axes of one group (``group``: a ``[[group]]``
+    table, whose own run-level keys, :data:`GROUP_SPECS`, are read by :func:`_group_count`)."""
     fixed, axes = {}, []
     setting_keys_ = setting_keys()
     for key, value in table.items():
-        if key in ("grid", "random", "label"):
+        if key in ("grid", "random", "label") or (group and key in GROUP_SPECS):
             continue
         if key not in setting_keys_:
             _unknown(file, prefix, key, set(setting_keys_) | GROUP_KEYS)
@@ -204,6 +224,23 @@ def _axes(file: str, prefix: str, table: dict, rng) -> tuple[dict, list[tuple[st
             _unknown(file, prefix + "random.", key, [k for k, v in setting_keys_.items() if v[0].kind == "float"])
         axes.append((key, _random_values(file, f"{prefix}random.{key}", key, spec, rng)))
     return fixed, axes
+
+
+def _group_count(file: str, where: str, table: dict, file_value: int, run_value: int) -> int:
+    """A group's ``trajectories`` (:data:`GROUP_SPECS`): at most the file's run-level
+    ``file_value``; cut to ``run_value``, the run-level value after a ``--trajectories``
+    override, when that is smaller (a quick ``--trajectories 64`` try shrinks every group).
+    Absent: ``run_value``."""
+    if "trajectories" not in table:
+        return run_value
+    try:
+        n = check_value(where, GROUP_SPECS["trajectories"], table["trajectories"])
+    except ValueError as e:
+        raise SweepError(f"{file}: {e}") from None
+    if n > file_value:
+        raise SweepError(f"{file}: {where} = {n!r}: more than the run-level trajectories = {file_value}; a group "
+                         "runs a subset of the run's trajectories (ids 0..n-1), at most all of them")
+    return min(n, run_value)
 
 
 class PathLengthWarning(UserWarning):
@@ -394,12 +431,15 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None,
         raise SweepError(f"{file}: with [[group]] tables, put grid/random/setting keys inside the groups (found {sorted(top)} at the top level)")
     if not isinstance(groups, list) or not groups:
         raise SweepError(f"{file}: group must be a non-empty array of tables")
-    settings = []
+    settings, counts = [], []
+    file_trajectories = doc.get("trajectories", RUN_SPECS["trajectories"].default)  # checked above when given
     for gi, g in enumerate(groups):
         prefix = f"group[{gi}]." if "group" in doc else ""
         if not isinstance(g, dict):
             raise SweepError(f"{file}: {prefix or 'group'} must be a table")
-        fixed, axes = _axes(file, prefix, g, rng)
+        fixed, axes = _axes(file, prefix, g, rng, group="group" in doc)
+        n_group = (_group_count(file, f"{prefix}trajectories", g, file_trajectories, trajectories)
+                   if "group" in doc else trajectories)
         label = g.get("label", f"group {gi}") if "group" in doc else ""
         try:  # printed in the CLI's tables and the reports: no control characters
             check_label(f"{prefix}label", label)
@@ -420,11 +460,13 @@ def parse_sweep(text: str, file: str = "<sweep>", overrides: dict | None = None,
                     raise SweepError(f"{file}: {prefix}{k} = {s[k]!r}: a parameter of method {owner!r}, "
                                      f"but this setting's method is {method!r}")
             settings.append(s)
+            counts.append(n_group)
     if dtype == "float32":
         _check_float32(file, settings)
     return Sweep(name=name, description=value("description"), seed=seed, trajectories=trajectories,
                  dt=dt, steps=steps, dtype=dtype, chunk_size=chunk, worst=worst, families=fams,
-                 settings=tuple(settings), source=text, path=file, hold=hold)
+                 settings=tuple(settings), source=text, path=file, hold=hold,
+                 counts=() if all(n == trajectories for n in counts) else tuple(counts))
 
 
 def _file_kind(mode: int) -> str:
