@@ -198,8 +198,15 @@ def overview(runs: pd.DataFrame, summ: pd.DataFrame) -> Finding:
         r = runs[runs["family"] == fam]
         s = summ[summ["family"] == fam]
         ntraj = r["trajectory"].nunique() if "trajectory" in r.columns else int(s["n"].max())
-        counts = ", ".join(f"{(s['method'] == m).sum()} {m}" for m in methods(s))
-        shapes[fam] = f"{ntraj} trajectories × {len(s)} settings ({counts})"
+        if s["n"].nunique() <= 1:
+            counts = ", ".join(f"{(s['method'] == m).sum()} {m}" for m in methods(s))
+            shapes[fam] = f"{ntraj} trajectories × {len(s)} settings ({counts})"
+        else:  # groups with their own trajectories (ids 0..n-1): one term per n, most paths first
+            terms = []
+            for n, g in sorted(s.groupby("n"), key=lambda x: -x[0]):
+                counts = ", ".join(f"{(g['method'] == m).sum()} {m}" for m in methods(g))
+                terms.append(f"{int(n)} trajectories × {len(g)} setting{'s' if len(g) > 1 else ''} ({counts})")
+            shapes[fam] = " + ".join(terms)
     if len(set(shapes.values())) == 1 and len(fams) > 1:
         what = f"{len(fams)} families ({', '.join(fams)}) of {shapes[fams[0]]}"
     else:

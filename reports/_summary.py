@@ -1,9 +1,10 @@
 """The report's opening summary: at most :data:`MAX_WORDS` words, before the first table.
 
-It names, from the yardstick (:mod:`jaxik.stats._yardstick`, one definition shared with
-the CLI's table): the feasible share (and the share within the drives), each q7
-resolver's recall at the strictest level with its interval, and the best setting by the
-strictest level (:func:`jaxik.stats.best_setting`). A sweep with several families is
+It opens with the yardstick's sentence (:func:`jaxik.stats._yardstick.sentence`, the CLI's
+leading line): the feasible share (and the share within the drives), each q7 resolver's
+recall at the clean and drivable levels with their intervals; then the best setting by the
+strictest level (:func:`jaxik.stats.best_setting`; with the number of paths it ran when
+the settings ran different numbers, a group's own ``trajectories``). A sweep with several families is
 summarised over all their paths at once (rows pair by family and trajectory); the
 per-family numbers are in the comparison section. Without an oracle there is no
 yardstick: the summary says so and gives the strictest level's rate instead.
@@ -14,15 +15,11 @@ from __future__ import annotations
 import pandas as pd
 
 from jaxik.stats import best_setting
-from jaxik.stats._yardstick import yardstick
+from jaxik.stats._yardstick import sentence, yardstick
 
 from ._analysis import RATE_TITLES, fmt_rate, levels
 
 MAX_WORDS = 150
-
-
-def _frac(r) -> str:
-    return f"{r.k}/{r.n} ({r.text()})"
 
 
 def _best(summ: pd.DataFrame, level: str) -> str:
@@ -33,7 +30,9 @@ def _best(summ: pd.DataFrame, level: str) -> str:
         if b is None:
             continue
         where = f" ({fam})" if many else ""
-        parts.append(f"{b['label']}{where}, {fmt_rate(b[f'{level}_rate'], b[f'{level}_lo'], b[f'{level}_hi'])}")
+        # Settings of one family on different numbers of paths (a group's own trajectories): say which n.
+        of = f" of {int(b['n'])} paths" if "n" in s and s["n"].nunique() > 1 else ""
+        parts.append(f"{b['label']}{where}, {fmt_rate(b[f'{level}_rate'], b[f'{level}_lo'], b[f'{level}_hi'])}{of}")
     if not parts:
         return ""
     return f"Best setting by the {RATE_TITLES.get(level, level)} rate: " + "; ".join(parts) + "."
@@ -57,15 +56,9 @@ def summary_text(runs: pd.DataFrame, summ: pd.DataFrame) -> str:
         text = ("No oracle in this sweep, so no yardstick of what is achievable (add a group with "
                 f"method = \"oracle\"). The {title} rate of {what}: " + "; ".join(parts) + more + ".")
     else:
-        f, d = y["feasible"], y["drive_feasible"]
-        text = f"Of {y['n']} {what}, {_frac(f)} are feasible (some base motion follows them cleanly)"
-        text += f" and {_frac(d)} within the drives." if d is not None else "."
-        use_drive = strict == "drivable" and d is not None
-        level, among = ("drivable", "feasible within the drives") if use_drive else ("clean", "feasible")
-        rec = [f"{m['label']} {_frac(m[level])}" for m in y["methods"]
-               if m["method"] != "fixed" and m[level] is not None]
-        if rec:
-            text += f" Recall at the {level} level (among the paths {among}): " + "; ".join(rec) + "."
+        # The CLI's leading line (one definition): each resolver's recall at both levels.
+        text = sentence(what, y) + " Feasible: some base motion follows the path cleanly"
+        text += "; within the drives: within the drives' rate limits too." if y["drive_feasible"] is not None else "."
     best = _best(summ, strict)
     out = text + (" " + best if best else "")
     if len(out.split()) > MAX_WORDS:  # many families: the first one's best, the rest are in the tables

@@ -64,7 +64,9 @@ def test_summary_holds_nan_for_levels_not_assessed(runs):
 
 def test_cli_table_prints_a_dash(runs, settings, tmp_path):
     s = summarize(runs)
-    result = SimpleNamespace(sweep=SimpleNamespace(families=["workspace"], trajectories=N, settings=settings, steps=STEPS),
+    sweep = SimpleNamespace(families=["workspace"], trajectories=N, settings=settings, steps=STEPS,
+                            setting_counts=lambda: (N,) * len(settings))
+    result = SimpleNamespace(sweep=sweep,
                              summary=s, stats={}, out=tmp_path, files=[], runs=runs, wall_s=0.0)
     lines = summary_text(result).splitlines()
     head = next(l for l in lines if l.startswith("family"))
@@ -123,7 +125,7 @@ def test_report_prints_a_dash(runs, tmp_path):
     # every finding is a short bullet (two lines at most).
     first = md.split("\n\n")[1]
     f = int((runs.loc[runs["method"] == "oracle", "feasible"] == 1).sum())
-    assert first.startswith(f"Of {N} workspace paths, {f}/{N} (") and "Recall at the drivable level" in first
+    assert first.startswith(f"Of {N} workspace paths, {f} are feasible (") and "drivably" in first
     assert len(first.split()) <= 150 and md.index(first) < md.index("| family |" if "| family |" in md else "| setting |")
     assert all(len(x["text"]) <= 200 for x in out["findings"]), [x["text"] for x in out["findings"]]
 

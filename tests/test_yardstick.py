@@ -90,18 +90,20 @@ def _summ(runs):
 def test_summary_is_short_and_names_the_yardstick():
     runs, _ = _with_drives()
     text = _summary.summary_text(runs, _summ(runs))
-    assert text.startswith("Of 10 workspace paths, 6/10 (60.0 % [")
-    assert "and 3/10 (30.0 % [" in text
-    # The strictest level's recall of each q7 resolver (the fixed base is the reference, not one).
-    assert "Recall at the drivable level (among the paths feasible within the drives): relay (seed) 1/3" in text
-    assert "gradient 2/3 (66.7 % [" in text and "fixed base 0/3" not in text
+    # The CLI's leading line: each q7 resolver's recall at both levels (the fixed base is the
+    # reference, not one).
+    assert text.startswith(Y.sentence("workspace paths", Y.yardstick(runs)["workspace"]))
+    assert text.startswith("Of 10 workspace paths, 6 are feasible (60.0 % [")
+    assert "and 3 within the drives (30.0 % [" in text
+    assert "relay (seed) follows 3/6 (50.0 % [" in text and "cleanly and 1/3 (33.3 % [" in text
+    assert "gradient follows" in text and "2/3 (66.7 % [" in text and "fixed base" not in text
     # The best setting by the strictest level: the gradient (3 drivable of 10) over the relay (1).
     assert text.endswith("Best setting by the drivable rate: gradient, 30.0 % [10.8, 60.3].")
     assert len(text.split()) <= _summary.MAX_WORDS
     # Several families: pooled, still at most 150 words.
     many = pd.concat([runs.assign(family=f) for f in ("a", "b", "c")], ignore_index=True)
     text = _summary.summary_text(many, _summ(many))
-    assert text.startswith("Of 30 paths of 3 families, 18/30") and len(text.split()) <= _summary.MAX_WORDS
+    assert text.startswith("Of 30 paths of 3 families, 18 are feasible") and len(text.split()) <= _summary.MAX_WORDS
     # No oracle: no yardstick, and the summary says so.
     text = _summary.summary_text(runs[runs["method"] != "oracle"], _summ(runs))
     assert text.startswith("No oracle in this sweep, so no yardstick")

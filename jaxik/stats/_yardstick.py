@@ -140,12 +140,14 @@ def _frac(r: Rate) -> str:
 def sentence(paths: str, y: dict) -> str:
     """"Of N {paths}, F are feasible (…) and D within the drives (…); the seed's relay follows
     R/F cleanly (…) and V/D drivably (…); …": every count with its share and interval, the
-    recalls as shares of F and D. ``paths``: what the paths are ("seed_like paths")."""
+    recalls as shares of F and D, of each q7 resolver (the fixed base is the reference, not one). ``paths``: what the paths are ("seed_like paths")."""
     f, d = y["feasible"], y["drive_feasible"]
     head = f"Of {y['n']} {paths}, {f.k} are feasible ({f.text()})"
     head += f" and {d.k} within the drives ({d.text()})" if d is not None else ""
     parts = []
     for m in y["methods"]:
+        if m["method"] == "fixed":  # the reference, no resolver: it follows no path (the tables show it)
+            continue
         c, v = m["clean"], m["drivable"]
         txt = f"{m['label']} follows {_frac(c)} cleanly"
         parts.append(txt + (f" and {_frac(v)} drivably" if v is not None else ""))
