@@ -199,7 +199,7 @@ def section(doc, table: dict) -> None:
     doc.h(2, "Methods against the feasibility oracle")
     doc.p("The oracle (method 'oracle') decides for each path whether ANY base motion on the q7 grid "
           "(h = q̇7*·dt) follows it cleanly, and the least achievable peak J (J*). Every method ran on the "
-          "same trajectories, so rates pair path by path. Recall: the clean rate among oracle-feasible "
+          "same trajectory ids, so rates pair path by path; every rate here is over the oracle's paths. Recall: the clean rate among oracle-feasible "
           "paths; drivable recall: the drivable rate among the paths some plan follows cleanly within the drives' "
           "rate limits (drive_feasible; the drivable level also bounds reversal rates and the contour error, "
           "which that bound does not check). McNemar: exact binomial test on the discordant pairs of each method's first setting. "

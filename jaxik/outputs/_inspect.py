@@ -130,9 +130,13 @@ def inspect_row(folder, trajectory: int, setting: int, *, family: str | None = N
         family = names[0]
     if family not in names:
         raise InspectError(f"--family {family!r}: the sweep's families are {names}")
-    for key, value, n in (("--trajectory", trajectory, sweep.trajectories), ("--setting", setting, len(sweep.settings))):
+    for key, value, n in (("--setting", setting, len(sweep.settings)), ("--trajectory", trajectory, None)):
+        of = ""
+        if n is None:  # the setting's own trajectories (its group's `trajectories`, ids 0..n-1)
+            n = sweep.setting_counts()[int(setting)]
+            of = f" (setting {setting} ran {n} of the {sweep.trajectories} trajectories)" if n < sweep.trajectories else ""
         if not isinstance(value, (int, np.integer)) or not 0 <= value < n:
-            raise InspectError(f"{key} {value!r}: must be an integer in [0, {n})")
+            raise InspectError(f"{key} {value!r}: must be an integer in [0, {n}){of}")
     out = _out_path(folder, out, f"{family}-{trajectory}-s{setting}.rrd")  # checked before the replay
     try:
         table = pq.read_table(folder / "runs.parquet",
