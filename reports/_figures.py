@@ -273,7 +273,8 @@ def level_curves(runs: pd.DataFrame, summ: pd.DataFrame) -> list[FigureOut]:
         fig.suptitle(f"Levels against their thresholds — {fam} (dashed: the sweep's value)", fontsize=9)
         figs.append(FigureOut(f"level_curves_{_slug(fam)}", f"Levels against their thresholds ({fam})",
                               "The rate of runs that reach the level if its threshold were x, the other thresholds "
-                              "kept at the run's own; each curve over the same n trajectories.", _png(fig)))
+                              "kept at the run's own; each curve over its setting's n trajectories (the levels table).",
+                              _png(fig)))
     return figs
 
 
