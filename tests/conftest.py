@@ -76,7 +76,9 @@ GROUPS = {
     # float64 runs of 512 steps through simulate (fixed, relay) and the batch kernel
     "simulate-f64": ("test_batch", "test_reference", "test_metrics_history"),
     # the session's MethodsBatch (relay, oracle, gradient kernels and the oracle's solve)
-    "methods-batch": ("test_methods_batch", "test_not_assessed", "test_group_counts"),
+    "methods-batch": ("test_methods_batch", "test_not_assessed"),
+    # run folders of tests/test_faults.py's sweep shape (one fixed-base kernel)
+    "folder-runs": ("test_faults", "test_group_counts"),
     # the oracle's small grids
     "oracle": ("test_oracle", "test_oracle_drive"),
 }

@@ -37,9 +37,17 @@ FAMILIES = [
 
 @pytest.fixture(scope="module")
 def batch64():
-    sets = _settings()
-    frames = [jaxik.run_batch(f, 9, sets, seed=3, steps=STEPS, dt=DT, dtype="float64", chunk_size=CHUNK) for f in FAMILIES]
-    return sets, frames
+    """The settings, and a family's float64 rows by its index in FAMILIES (each family's
+    kernel compiled when first asked for: the spline's only in the e2e layer)."""
+    sets, frames = _settings(), {}
+
+    def frame(i: int) -> pd.DataFrame:
+        if i not in frames:
+            frames[i] = jaxik.run_batch(FAMILIES[i], 9, sets, seed=3, steps=STEPS, dt=DT, dtype="float64",
+                                        chunk_size=CHUNK)
+        return frames[i]
+
+    return sets, frame
 
 
 def _compare(row, metrics, where):
@@ -54,23 +62,24 @@ def _compare(row, metrics, where):
             assert abs(float(a) - float(b)) <= 1e-9, (where, k, a, b)
 
 
-def test_streaming_metrics_equal_simulate_histories(batch64):
-    sets, frames = batch64
+# The second family (its own kernel and draw, ~9 s CPU) in the heavier layer.
+@pytest.mark.parametrize("k", [0, pytest.param(1, marks=pytest.mark.e2e)], ids=[f.name for f in FAMILIES])
+def test_streaming_metrics_equal_simulate_histories(batch64, k):
+    sets, frame = batch64
+    fam, df = FAMILIES[k], frame(k)
     n = 0
     with jax.enable_x64(True):
-        for fam, df in zip(FAMILIES, frames):
-            for j, st in enumerate(sets):
-                traj = jaxik.sample_paths(fam, 3, np.arange(9), STEPS, DT, speed=float(st.tool_speed), dtype="float64")
-                for i in range(9):
-                    run = jaxik.simulate(traj[i], st.arm, st.gen, st.drive, st.metric)
-                    row = df[(df.trajectory == i) & (df.setting == j)].iloc[0]
-                    _compare(row, run.metrics, (fam.name, i, j))
-                    n += 1
-    assert n == 72
-    both = pd.concat(frames)
+        for j, st in enumerate(sets):
+            traj = jaxik.sample_paths(fam, 3, np.arange(9), STEPS, DT, speed=float(st.tool_speed), dtype="float64")
+            for i in range(9):
+                run = jaxik.simulate(traj[i], st.arm, st.gen, st.drive, st.metric)
+                row = df[(df.trajectory == i) & (df.setting == j)].iloc[0]
+                _compare(row, run.metrics, (fam.name, i, j))
+                n += 1
+    assert n == 36
     # The comparison is only worth something if the rows cover every outcome.
-    assert set(both.stop_reason) == {"none", "dead end", "unreachable"}
-    assert both.has_jump.any() and both.has_violation.any() and both.clean.any()
+    assert set(df.stop_reason) == {"none", "dead end", "unreachable"}
+    assert df.has_jump.any() and df.has_violation.any() and df.clean.any()
 
 
 def test_rows_end_hold_seconds_after_their_path(batch64):
@@ -107,8 +116,8 @@ def test_rows_end_hold_seconds_after_their_path(batch64):
 
 
 def test_table_has_every_setting_and_no_nan(batch64):
-    sets, frames = batch64
-    df = frames[0]
+    sets, frame = batch64
+    df = frame(0)
     assert len(df) == 9 * len(sets)
     assert list(df.row) == list(range(len(df)))
     assert (df.groupby("setting").trajectory.apply(sorted).apply(list) == [list(range(9))] * 4).all()
@@ -122,18 +131,18 @@ def test_table_has_every_setting_and_no_nan(batch64):
 
 
 def test_a_chunk_alone_gives_the_same_rows(batch64):
-    sets, frames = batch64
+    sets, frame = batch64
     # The last chunk (rows 24..35) computed on its own, with the same kernel shape.
     (c, alone), = jaxik.iter_batch(FAMILIES[0], 9, sets, seed=3, steps=STEPS, dt=DT, dtype="float64",
                                    chunk_size=CHUNK, chunks=[2])
     assert c == 2
-    pd.testing.assert_frame_equal(alone, frames[0].iloc[24:36].reset_index(drop=True))
+    pd.testing.assert_frame_equal(alone, frame(0).iloc[24:36].reset_index(drop=True))
 
 
 def test_float32_engine_agrees_with_float64(batch64):
-    sets, frames = batch64
+    sets, frame = batch64
     a = jaxik.run_batch(FAMILIES[0], 9, sets, seed=3, steps=STEPS, dt=DT, chunk_size=CHUNK, dtype="float32")
-    c = frames[0]
+    c = frame(0)
     assert a.contour_max.dtype == np.float32 and c.contour_max.dtype == np.float64
     # The fixed base is a continuous function of the path: same events, reals to float32 rounding.
     f = (a.method == "fixed").to_numpy()

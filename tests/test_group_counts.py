@@ -102,20 +102,6 @@ def test_the_default_sweeps_size_counts_the_oracles_256_paths():
 
 
 # ---------------------------------------------------------------- rows: run_batch and a run folder
-def test_a_settings_first_k_rows_are_its_rows_in_a_full_run(methods_batch):
-    """The session's batch (relay, oracle, gradient on 8 paths) again with 8, 3 and 5
-    trajectories: each setting's rows are trajectories 0..k-1 and equal the full run's."""
-    m = methods_batch
-    part = jaxik.run_batch("workspace", m.N, m.SETTINGS, seed=m.SEED, steps=m.STEPS, dt=m.DT, counts=[8, 3, 5])
-    assert len(part) == 16 and part["row"].tolist() == list(range(16))
-    for s, k in enumerate((8, 3, 5)):
-        mine = part[part["setting"] == s]
-        assert mine["trajectory"].tolist() == list(range(k))
-        full = m.runs[(m.runs["setting"] == s) & (m.runs["trajectory"] < k)]
-        pd.testing.assert_frame_equal(mine.drop(columns="row").reset_index(drop=True),
-                                      full.drop(columns="row").reset_index(drop=True))
-
-
 # The shape of tests/test_faults.py's sweep (one method, 40 steps of 0.02 s): one kernel.
 SWEEP = """
 name = "counts"

@@ -9,6 +9,7 @@ is checked on the batch rows themselves.
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 import jaxik
@@ -104,3 +105,18 @@ def test_simulate_replays_the_oracle_plan(batch, methods_batch):
     assert float(np.max(np.asarray(run.metrics.max_J))) == pytest.approx(float(orc.loc[i, "J_star"]), abs=1e-4)
     with pytest.raises(ValueError, match="q7 = 0"):
         jaxik.simulate(_traj(trajs, i), methods_batch.ORACLE, q7_0=0.5)
+
+
+# A group's own trajectories (issue 18 item 3; tests/test_group_counts.py): on this batch.
+def test_a_settings_first_k_rows_are_its_rows_in_a_full_run(methods_batch):
+    """The session's batch (relay, oracle, gradient on 8 paths) again with 8, 3 and 5
+    trajectories: each setting's rows are trajectories 0..k-1 and equal the full run's."""
+    m = methods_batch
+    part = jaxik.run_batch("workspace", m.N, m.SETTINGS, seed=m.SEED, steps=m.STEPS, dt=m.DT, counts=[8, 3, 5])
+    assert len(part) == 16 and part["row"].tolist() == list(range(16))
+    for s, k in enumerate((8, 3, 5)):
+        mine = part[part["setting"] == s]
+        assert mine["trajectory"].tolist() == list(range(k))
+        full = m.runs[(m.runs["setting"] == s) & (m.runs["trajectory"] < k)]
+        pd.testing.assert_frame_equal(mine.drop(columns="row").reset_index(drop=True),
+                                      full.drop(columns="row").reset_index(drop=True))
