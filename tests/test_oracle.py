@@ -223,25 +223,28 @@ def _numpy_dp(traj, settings, chunk=500):
 
 # The paper's path under settings that make each outcome: feasible; feasible but not within
 # the drives; blocked by a jump; blocked by a joint limit (the oracle's compile is shared).
-DP_CASES = (Settings(), Settings(drive=DriveParams(omega_max=np.full(6, 0.4))),
-            Settings(metric=MetricParams(jump_speed=0.3)), Settings(arm=ArmParams(q_max=np.full(6, 0.9))))
+# (The NumPy DP runs ~1.5 s a case: the two blocked cases in the heavier layer.)
+DP_CASES = {"feasible": Settings(), "not within the drives": Settings(drive=DriveParams(omega_max=np.full(6, 0.4))),
+            "jump": Settings(metric=MetricParams(jump_speed=0.3)),
+            "joint limit": Settings(arm=ArmParams(q_max=np.full(6, 0.9)))}
+OUTCOMES = {"feasible": (True, True, "none"), "not within the drives": (True, False, "none"),
+            "jump": (False, False, "jump"), "joint limit": (False, False, "q2 limit")}
 
 
-def test_oracle_equals_a_numpy_dp_on_probe(paper_oracle):
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.e2e) if c in ("jump", "joint limit") else c
+                                  for c in DP_CASES])
+def test_oracle_equals_a_numpy_dp_on_probe(paper_oracle, case):
     """The kernel (alive-band rounds of probes computed ahead, one buffer) against the
     definition as a plain NumPy DP on ``probe``'s numbers. The two compile the IK in
     different XLA fusions, whose rounding differs in the last bits on some cells:
     J_star agrees to a few ulps, every other column exactly (benchmarks/README.md,
-    "The oracle")."""
-    traj = paper_oracle[0]
-    seen = set()
-    for st in DP_CASES:
-        res = paper_oracle[1] if st is DP_CASES[0] else _oracle.oracle(traj, st)
-        f, J, blocking, bstep, df, dJ = _numpy_dp(traj, st)
-        assert (res.feasible, res.drive_feasible, res.blocking, res.blocking_step) == \
-            (f, df, _oracle.BLOCKING[blocking] if not f else "none", bstep if not f else -1)
-        tol = 16 * np.finfo(np.asarray(traj.r).dtype).eps
-        for got, want in ((res.J_star, J), (res.drive_J_star, dJ)):
-            assert got == want or abs(got - want) <= tol * abs(want)
-        seen.add((res.feasible, res.drive_feasible, res.blocking))
-    assert len(seen) == len(DP_CASES)  # each case a different outcome
+    "The oracle"). Each case gives a different outcome."""
+    traj, st = paper_oracle[0], DP_CASES[case]
+    res = paper_oracle[1] if case == "feasible" else _oracle.oracle(traj, st)
+    f, J, blocking, bstep, df, dJ = _numpy_dp(traj, st)
+    assert (res.feasible, res.drive_feasible, res.blocking, res.blocking_step) == \
+        (f, df, _oracle.BLOCKING[blocking] if not f else "none", bstep if not f else -1)
+    tol = 16 * np.finfo(np.asarray(traj.r).dtype).eps
+    for got, want in ((res.J_star, J), (res.drive_J_star, dJ)):
+        assert got == want or abs(got - want) <= tol * abs(want)
+    assert (res.feasible, res.drive_feasible, res.blocking) == OUTCOMES[case]
