@@ -22,7 +22,16 @@ from ._analysis import RATE_TITLES, fmt_rate, levels
 MAX_WORDS = 150
 
 
-def _best(summ: pd.DataFrame, level: str) -> str:
+def _named(runs: pd.DataFrame, row) -> str:
+    """A setting as the sweep names it (its group's label, as the yardstick's sentence does)
+    with its description (method and parameters) after it, when the two differ."""
+    own = runs.loc[(runs["family"] == row["family"]) & (runs["setting"] == row["setting"]), "label"] \
+        if "label" in runs else pd.Series(dtype=object)
+    lab = own.iloc[0] if len(own) and isinstance(own.iloc[0], str) and own.iloc[0] else None
+    return row["label"] if lab is None or lab == row["label"] else f"{lab} ({row['label']})"
+
+
+def _best(runs: pd.DataFrame, summ: pd.DataFrame, level: str) -> str:
     parts = []
     many = summ["family"].nunique() > 1
     for fam, s in summ.groupby("family", sort=False):
@@ -32,7 +41,7 @@ def _best(summ: pd.DataFrame, level: str) -> str:
         where = f" ({fam})" if many else ""
         # Settings of one family on different numbers of paths (a group's own trajectories): say which n.
         of = f" of {int(b['n'])} paths" if "n" in s and s["n"].nunique() > 1 else ""
-        parts.append(f"{b['label']}{where}, {fmt_rate(b[f'{level}_rate'], b[f'{level}_lo'], b[f'{level}_hi'])}{of}")
+        parts.append(f"{_named(runs, b)}{where}, {fmt_rate(b[f'{level}_rate'], b[f'{level}_lo'], b[f'{level}_hi'])}{of}")
     if not parts:
         return ""
     return f"Best setting by the {RATE_TITLES.get(level, level)} rate: " + "; ".join(parts) + "."
@@ -59,11 +68,11 @@ def summary_text(runs: pd.DataFrame, summ: pd.DataFrame) -> str:
         # The CLI's leading line (one definition): each resolver's recall at both levels.
         text = sentence(what, y) + " Feasible: some base motion follows the path cleanly"
         text += "; within the drives: within the drives' rate limits too." if y["drive_feasible"] is not None else "."
-    best = _best(summ, strict)
+    best = _best(runs, summ, strict)
     out = text + (" " + best if best else "")
     if len(out.split()) > MAX_WORDS:  # many families: the first one's best, the rest are in the tables
         first = summ[summ["family"] == summ["family"].iloc[0]]
         out = text + f" Best setting by the {RATE_TITLES.get(strict, strict)} rate: see the levels table."
-        alt = text + " " + _best(first, strict)[:-1] + " (other families: the levels table)."
+        alt = text + " " + _best(runs, first, strict)[:-1] + " (other families: the levels table)."
         out = alt if len(alt.split()) <= MAX_WORDS else out
     return out

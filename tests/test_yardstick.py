@@ -98,6 +98,11 @@ def test_summary_is_short_and_names_the_yardstick():
     assert "gradient follows" in text and "2/3 (66.7 % [" in text and "fixed base" not in text
     # The best setting by the strictest level: the gradient (3 drivable of 10) over the relay (1).
     assert text.endswith("Best setting by the drivable rate: gradient, 30.0 % [10.8, 60.3].")
+    # The levels table names a setting by its method and parameters, the sentence by its
+    # group's label: where they differ, the best setting gives both.
+    described = _summ(runs).assign(label=lambda s: s["method"] + " k=1")
+    assert _summary.summary_text(runs, described).endswith(
+        "Best setting by the drivable rate: gradient (gradient k=1), 30.0 % [10.8, 60.3].")
     assert len(text.split()) <= _summary.MAX_WORDS
     # Several families: pooled, still at most 150 words.
     many = pd.concat([runs.assign(family=f) for f in ("a", "b", "c")], ignore_index=True)
