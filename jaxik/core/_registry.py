@@ -39,7 +39,9 @@ A :class:`Method` is one registry entry. The contract:
 - ``grid`` (optional, a solver's): ``grid(table, dt) -> int``, the cells its grid holds
   per step of one row of the (stacked) settings ``table`` of its group; the run's size
   estimate counts them (:func:`jaxik.runs._size.check_plan`: the oracle's grid grows as
-  ``q7_max / (q7_dot·dt/refine)``).
+  ``q7_max / (q7_dot·dt/refine)``). ``grid_numbers``: the numbers (of the run's dtype) it
+  holds per cell of one row's grid in flight, which the memory estimate counts (the
+  oracle's buffer: two value tables and its probes of AHEAD steps, 80 a cell).
 - ``levels``: the success levels of :data:`LEVELS` the method assesses (default all). A
   level it does not assess is "not assessed", never a zero: its rate and interval are NaN
   in :func:`jaxik.stats.summarize` and print as "–" in the CLI table, the report and the
@@ -123,6 +125,7 @@ class Method:
     levels: tuple[str, ...] = LEVELS
     lookahead: Callable[[Any, Any], Any] | None = None
     legacy_fusion: tuple[str, ...] = ("float32",)
+    grid_numbers: int = 16
 
     def __post_init__(self):
         if not self.levels or any(lv not in LEVELS for lv in self.levels):

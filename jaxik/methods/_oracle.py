@@ -11,7 +11,6 @@ from the grid's theorem, the oracle's own columns are :data:`ORACLE_COLUMNS`).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -26,6 +25,7 @@ from jaxik.core._schema import closed, param
 from jaxik.core._trajectory import Trajectory
 from jaxik.engine import _metrics as metrics
 from jaxik.engine._simulate import check_one_setting, check_type
+from jaxik.methods._oracle_cells import ROWS, _slots
 from jaxik.methods._oracle_dp import (BLOCK_REACH, BLOCKING, DEFAULT_BLOCK, half_width, oracle_batch,
                                       oracle_trajectory)
 from jaxik.methods._plan import PlanState, plan_init, plan_update
@@ -118,14 +118,15 @@ def _prepare(table: Settings, dt: float) -> dict:
 
 
 def _grid_cells(table: Settings, dt: float) -> int:
-    """Cells per step of each row of a group (:func:`jaxik.methods._oracle_dp._init`'s grid:
-    every row of the group runs on the widest, in blocks, with the guard cells)."""
+    """Slots per step of each row of a group: the width of the kernel's buffer
+    (:func:`jaxik.methods._oracle_cells._slots`: the grid's cells, the guard slots and room
+    for a block at the last cell; every row of the group runs on the widest)."""
     try:
         with np.errstate(over="ignore"):
             half = _prepare(table, dt)["half"]
     except OverflowError:  # q7_max / h beyond any float: a grid no machine holds (the estimate refuses it)
         return 2**62
-    return math.ceil((2 * half + 1) / DEFAULT_BLOCK) * DEFAULT_BLOCK + 2 * table.params.refine
+    return _slots(int(half), int(table.params.refine), DEFAULT_BLOCK)
 
 
 # What an oracle row holds in a metric it does not know, by the field's dtype kind.
@@ -212,4 +213,4 @@ ORACLE = Method(
     "follow the path cleanly, and at what least peak J (J_star)?",
     params=OracleParams, solve=_solve_rows, prepare=_prepare, update=_replay_update,
     replay_init=_replay_init, metrics=ORACLE_COLUMNS, columns=_columns, text=("blocking",), grid=_grid_cells,
-    levels=("completed", "clean"))
+    grid_numbers=ROWS, levels=("completed", "clean"))

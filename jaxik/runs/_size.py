@@ -41,10 +41,9 @@ STEPS_PER_S = {"float32": 2.66e6, "float64": 0.71e6}
 MAX_IDS = 2**31 - 1
 # A solver's grid: cells per second (float32, 2 host devices of the 2-core development CPU
 # under load, 2026-12-17: the oracle at 2 003 cells per step 5.0e6/s, at 3e5 cells 3.8e6/s,
-# dead paths up to 2e7/s), and the bytes of a cell per device in flight (V and the 6
-# joints, old and new, plus temporaries: 16 numbers).
+# dead paths up to 2e7/s); the bytes of a cell per device in flight are the method's
+# (Method.grid_numbers numbers of the run's dtype).
 GRID_CELLS_PER_S = 4e6
-GRID_CELL_NUMBERS = 16
 # Warned about: a grid whose part of the time is over GRID_WARN_S and over GRID_WARN_FACTOR
 # times the step methods' (sweeps/methods.toml's oracle is ~150 times its other rows).
 GRID_WARN_S = 30.0
@@ -89,14 +88,15 @@ def _duration(s: float) -> str:
 
 def estimate(n_trajectories: int, n_settings: int, steps: int, dtype: str = "float32", *,
              n_families: int = 1, grid_rows: int = 0, grid_cells: int = 0, devices: int | None = None,
-             grid_work: int | None = None, counts=None) -> Estimate:
+             grid_work: int | None = None, counts=None, grid_numbers: int = 16) -> Estimate:
     """Rows, memory and time of a run from its plan (plain integer arithmetic, no arrays).
 
     ``counts``: the trajectories of each setting (a group's ``trajectories``; default
     ``n_trajectories`` each). ``grid_rows`` of each family's rows are a solver's, on a grid
     of at most ``grid_cells`` cells per step (``grid_work``: the sum of their cells per
     step, default ``grid_rows · grid_cells``); each of the ``devices`` (default: one per
-    core) holds one row's grid at a time."""
+    core) holds one row's grid at a time, ``grid_numbers`` numbers a cell
+    (:attr:`jaxik.core._registry.Method.grid_numbers`)."""
     per_family = int(n_trajectories) * int(n_settings) if counts is None else sum(int(n) for n in counts)
     rows = per_family * int(n_families)
     work = int(n_families) * (int(grid_rows) * int(grid_cells) if grid_work is None else int(grid_work))
@@ -104,7 +104,7 @@ def estimate(n_trajectories: int, n_settings: int, steps: int, dtype: str = "flo
     itemsize = 4 if dtype == "float32" else 8
     devices = devices or os.cpu_count() or 1
     memory = (BASE_BYTES + rows * ROW_BYTES + int(n_settings) * SETTING_BYTES
-              + int(grid_cells) * GRID_CELL_NUMBERS * itemsize * devices)
+              + int(grid_cells) * int(grid_numbers) * itemsize * devices)
     rate = STEPS_PER_S.get(dtype, STEPS_PER_S["float64"])
     step_s = (rows - int(n_families) * int(grid_rows)) * int(steps) / rate
     return Estimate(rows, int(n_settings), int(steps), dtype, memory, step_s + grid_s, grid_s, int(grid_cells))
@@ -133,8 +133,9 @@ def check_plan(sweep, *, max_rows: int | None = None, memory: int | None = None)
     if widest > MAX_IDS:
         raise SizeError(f"{sweep.path}: a solver's grid of {widest:,} cells per step: at most {MAX_IDS:,} (cell indices "
                         "are int32); make the grid coarser (a larger q7_dot or dt, a smaller q7_max or oracle_refine)")
+    numbers = max(_registry.get(m).grid_numbers for _, _, m in cells)
     est = estimate(*dims, n_families=len(sweep.families), grid_rows=sum(n for n, _, _ in cells), grid_cells=widest,
-                   grid_work=sum(n * c for n, c, _ in cells), counts=counts)
+                   grid_work=sum(n * c for n, c, _ in cells), counts=counts, grid_numbers=numbers)
     check_size(est, max_rows=max_rows, memory=memory, n_trajectories=sweep.trajectories)
     rest = est.seconds - est.grid_seconds
     if est.grid_seconds > GRID_WARN_S and est.grid_seconds > GRID_WARN_FACTOR * rest:
