@@ -18,7 +18,7 @@ from jaxik.core._registry import FLOAT_DTYPES, Method
 LEGACY_FUSION_JAXLIB = ("0.10.",)
 
 
-def legacy_fusion_options(dtype_name: str, devices: Sequence, dtypes: Sequence[str] = ("float32",)) -> dict | None:
+def legacy_fusion_options(dtype_name: str, devices: Sequence, dtypes: Sequence[str]) -> dict | None:
     """XLA CPU's legacy fusion emitters for a program in one of ``dtypes`` on CPU, unless
     ``XLA_FLAGS`` names the choice (the user's, or the CLI's, wins) or the jaxlib is not one
     known to take the option; else None (the defaults)."""

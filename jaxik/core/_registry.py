@@ -125,6 +125,7 @@ class Method:
     levels: tuple[str, ...] = LEVELS
     lookahead: Callable[[Any, Any], Any] | None = None
     legacy_fusion: tuple[str, ...] = ("float32",)
+    # A generic solver's numbers per cell: its value and the 6 joints, old and new, plus temporaries.
     grid_numbers: int = 16
 
     def __post_init__(self):

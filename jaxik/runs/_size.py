@@ -88,7 +88,8 @@ def _duration(s: float) -> str:
 
 def estimate(n_trajectories: int, n_settings: int, steps: int, dtype: str = "float32", *,
              n_families: int = 1, grid_rows: int = 0, grid_cells: int = 0, devices: int | None = None,
-             grid_work: int | None = None, counts=None, grid_numbers: int = 16) -> Estimate:
+             grid_work: int | None = None, counts=None,
+             grid_numbers: int = _registry.Method.grid_numbers) -> Estimate:
     """Rows, memory and time of a run from its plan (plain integer arithmetic, no arrays).
 
     ``counts``: the trajectories of each setting (a group's ``trajectories``; default
