@@ -9,7 +9,8 @@ rows pair by ``(family, trajectory)``:
   paths only (the method's *recall* of what is achievable) and the feasible share;
 - per pair of methods (each method's first setting in sweep order, i.e. the seed's
   relay, chosen before looking at the results so that the test is not of a best-of-N): an
-  exact McNemar test on the discordant pairs (``scipy.stats.binomtest(b, b + c, 0.5)``);
+  exact McNemar test on the discordant pairs (the two-sided binomial test of ``b`` in ``b + c``
+  trials at 1/2, in integer arithmetic: :func:`binomial_two_sided`);
 - a failure taxonomy of the rows that are not clean, one cause each, first match of:
   dead end (and whether q7 had reached its limit: ``max_limit_ratio_q7 >= 0.99``),
   unreachable, q7 limit, joint limit (the joint with most limit steps), jump; and,
@@ -44,22 +45,35 @@ def has_oracle(runs: pd.DataFrame) -> bool:
     return "method" in runs and bool((runs["method"] == "oracle").any()) and "feasible" in runs
 
 
+def binomial_two_sided(k: int, d: int) -> float:
+    """The exact two-sided p-value of ``k`` successes in ``d`` fair trials:
+    ``min(1, 2 P(X <= min(k, d - k)))`` for X ~ Binomial(d, 1/2) (the distribution is
+    symmetric, so this is the sum of every outcome no more likely than ``k``, as
+    ``scipy.stats.binomtest(k, d, 0.5)`` computes it). Summed in integers and divided once,
+    so it is the correctly rounded value; importing scipy.stats for it cost ~0.6 s and
+    ~60 MB of the main job (benchmarks/README.md, "The main job end to end")."""
+    m = min(k, d - k)
+    term, tail = 1, 1  # C(d, 0)
+    for i in range(1, m + 1):
+        term = term * (d - i + 1) // i
+        tail += term
+    return min(1.0, 2 * tail / 2 ** d)
+
+
 def mcnemar(a, b) -> dict:
     """Exact McNemar test of two paired boolean outcomes (same paths): ``a`` vs ``b``.
 
     Returns the table's discordant counts ``b_only_a`` (a clean, b not), ``b_only_b``,
     the concordant ``both`` / ``neither``, ``n`` and the two-sided exact p-value of the
-    binomial test of ``b_only_a`` in ``b_only_a + b_only_b`` trials at 1/2 (1 when no pair is
-    discordant).
+    binomial test of ``b_only_a`` in ``b_only_a + b_only_b`` trials at 1/2
+    (:func:`binomial_two_sided`; 1 when no pair is discordant).
     """
-    from scipy.stats import binomtest
-
     a, b = np.asarray(a, bool), np.asarray(b, bool)
     if a.shape != b.shape:
         raise ValueError(f"mcnemar: paired outcomes must have one shape, got {a.shape} and {b.shape}")
     only_a, only_b = int(np.sum(a & ~b)), int(np.sum(~a & b))
     d = only_a + only_b
-    p = float(binomtest(only_a, d, 0.5).pvalue) if d > 0 else 1.0
+    p = binomial_two_sided(only_a, d) if d > 0 else 1.0
     return {"only_a": only_a, "only_b": only_b, "both": int(np.sum(a & b)), "neither": int(np.sum(~a & ~b)),
             "n": int(a.size), "p": p}
 

@@ -26,6 +26,15 @@ def test_mcnemar_exact_on_a_constructed_table():
     assert _compare.mcnemar(a2, a2)["p"] == 1.0  # no discordant pair
 
 
+@pytest.mark.parametrize("d", [1, 2, 3, 10, 11, 57, 200, 1001])
+def test_binomial_two_sided_equals_scipys_binomtest(d):
+    # An independent implementation (SciPy's pmf sums) on every k of d trials, both tails.
+    from scipy.stats import binomtest
+
+    for k in range(d + 1):
+        assert _compare.binomial_two_sided(k, d) == pytest.approx(binomtest(k, d, 0.5).pvalue, rel=1e-10, abs=0)
+
+
 def _rows(method, setting, label, clean, fam="workspace", **cols):
     n = len(clean)
     df = pd.DataFrame({
