@@ -139,6 +139,29 @@ def test_a_chunk_alone_gives_the_same_rows(batch64):
     pd.testing.assert_frame_equal(alone, frame(0).iloc[24:36].reset_index(drop=True))
 
 
+def test_a_kernel_compiles_once_for_all_its_chunks():
+    """The chunks' kernels are compiled ahead, beside the first chunk (compile_ahead), and a
+    chunk that needs a kernel being compiled waits for it instead of compiling it again:
+    one compile of the fixed base's kernel for three chunks, and the rows of one chunk."""
+    from jax._src.dispatch import BACKEND_COMPILE_EVENT
+
+    compiled, listening = [], [True]
+
+    def listen(event, duration, fun_name="", **_):
+        if listening[0] and event == BACKEND_COMPILE_EVENT:
+            compiled.append(fun_name)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    fixed = jaxik.Settings(method="fixed")
+    try:  # 41 steps: a kernel no other test compiles
+        three = jaxik.run_batch("seed_like", 30, fixed, seed=5, steps=41, dt=DT, dtype="float32", chunk_size=12)
+    finally:
+        listening[0] = False
+    assert compiled.count("jit(local)") == 1, compiled
+    one = jaxik.run_batch("seed_like", 30, fixed, seed=5, steps=41, dt=DT, dtype="float32", chunk_size=30)
+    pd.testing.assert_frame_equal(three, one)
+
+
 def test_float32_engine_agrees_with_float64(batch64):
     sets, frame = batch64
     a = jaxik.run_batch(FAMILIES[0], 9, sets, seed=3, steps=STEPS, dt=DT, chunk_size=CHUNK, dtype="float32")

@@ -21,6 +21,35 @@ from jaxik.paths import _draw, _geometry
 PIPE = Path(__file__).resolve().parents[1] / "sweeps" / "paths" / "pipe_follow.csv"
 
 
+def test_once_runs_a_key_once_for_every_thread_and_runs_a_failed_key_again():
+    import threading
+    import time
+
+    calls = []
+
+    def slow():
+        calls.append(1)
+        time.sleep(0.05)  # the other threads arrive while it runs
+        return len(calls)
+
+    got = []
+    threads = [threading.Thread(target=lambda: got.append(_compile.once(("test once", id(calls)), slow)))
+               for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert got == [1, 1, 1, 1] and len(calls) == 1
+
+    def fail():
+        calls.append(1)
+        raise RuntimeError("compile failed")
+
+    with pytest.raises(RuntimeError, match="compile failed"):
+        _compile.once(("test fail", id(calls)), fail)
+    assert _compile.once(("test fail", id(calls)), lambda: "again") == "again"
+
+
 def _legacy():
     return {"xla_cpu_use_fusion_emitters": False} if jaxlib.__version__.startswith(LEGACY_FUSION_JAXLIB) else None
 

@@ -23,7 +23,7 @@ from jaxik.core._run_keys import RUN_SPECS, check_run_value, hold_seconds
 from jaxik.core._validate import resolve_dtype
 from jaxik.batch._table import metrics_columns, settings_columns, settings_frame
 from jaxik.engine._devices import check_devices, use_host_devices
-from jaxik.engine._kernel import DEFAULT_UNROLL, MethodGroup, pair_metrics, run_chunk
+from jaxik.engine._kernel import DEFAULT_UNROLL, MethodGroup, compile_ahead, pair_metrics, run_chunk
 from jaxik.paths._draw import check_time
 from jaxik.paths._families import resolve_family
 
@@ -208,6 +208,22 @@ def chunk_columns(family, plan: BatchPlan, chunk: int, groups: list[MethodGroup]
     return {"row": rows, "trajectory": trajectory, "setting": setting, **out}
 
 
+def compile_chunks(family, plan: BatchPlan, chunks: Sequence[int], groups: list[MethodGroup], *, steps: int,
+                   dt: float, dtype_name: str, unroll: int = DEFAULT_UNROLL, devices: Sequence | None = None,
+                   tile: int | None = None) -> None:
+    """Before the first of several chunks, start compiling the kernel of every group with
+    rows in any of ``chunks`` (:func:`jaxik.engine._kernel.compile_ahead`), so that the
+    kernels a later chunk needs compile while the first runs. The main job's oracle and
+    gradient rows come after its 6000 relay and fixed-base rows, in its second chunk: they
+    waited for the first chunk to finish before they began to compile."""
+    if len(chunks) < 2:  # one chunk compiles its kernels side by side already (run_chunk)
+        return
+    used = np.unique(np.concatenate([plan.setting(plan.rows(c)) for c in chunks]))
+    needed = [g for g in groups if np.isin(g.index, used).any()]
+    compile_ahead(family, needed, steps=steps, dt=dt, dtype_name=dtype_name, unroll=unroll, devices=devices,
+                  tile=tile)
+
+
 def _combine(n: int, pieces: list[tuple[np.ndarray, np.ndarray]], dtype_name: str) -> np.ndarray:
     """One column of a chunk from its methods' pieces ``(row positions, values)``.
 
@@ -281,6 +297,8 @@ def iter_batch(
     plan = make_plan(int(n_paths), _total_settings(groups), int(chunk_size), counts)
     scols = _settings_frame(settings)
     todo = range(plan.n_chunks) if chunks is None else chunks
+    compile_chunks(fam, plan, list(todo), groups, steps=steps, dt=dt, dtype_name=dtype_name, unroll=unroll,
+                   devices=devices)
     for c in todo:
         cols = chunk_columns(fam, plan, c, groups, seed=seed, steps=steps, dt=dt, dtype_name=dtype_name,
                          unroll=unroll, devices=devices, hold=hold)

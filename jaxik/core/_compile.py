@@ -4,9 +4,11 @@ float64 steps of the methods that list float64."""
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import os
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Hashable, Sequence
 
 import jax
 import jaxlib
@@ -72,3 +74,37 @@ def jit_with(fn: Callable, options: dict | None, *, static_argnums=(), static_ar
 def _jit(fn, options: tuple, static_argnums: tuple, static_argnames: tuple):
     return jax.jit(fn, static_argnums=static_argnums, static_argnames=static_argnames,
                    compiler_options=dict(options) or None)
+
+
+_ONCE_LOCK = threading.Lock()
+_ONCE: dict[Hashable, concurrent.futures.Future] = {}
+# Finished entries kept (the oldest go first): a key holds its program's arguments (a file
+# family's paths, say) alive, and running a finished compile again is only a cache hit.
+ONCE_KEPT = 128
+
+
+def once(key: Hashable, fn: Callable):
+    """``fn()``, run once per ``key`` in this process and its result kept (the last
+    :data:`ONCE_KEPT` finished keys): a caller that comes while another thread runs it
+    waits for that result instead of running it again. For a
+    program's compile (its executable is kept by its jitted function) and the shapes it is
+    traced for, which the batch engine starts ahead in other threads: two threads tracing
+    and compiling the same program would each hold the GIL for the trace and a core for the
+    compile. A failure is raised to every waiting caller and forgotten, so a later call
+    runs ``fn`` again."""
+    with _ONCE_LOCK:
+        fut = _ONCE.get(key)
+        mine = fut is None
+        if mine:
+            for old in [k for k, f in _ONCE.items() if f.done()][: max(0, len(_ONCE) - ONCE_KEPT)]:
+                del _ONCE[old]
+            fut = _ONCE[key] = concurrent.futures.Future()
+    if mine:
+        try:
+            fut.set_result(fn())
+        except BaseException as e:
+            with _ONCE_LOCK:
+                del _ONCE[key]
+            fut.set_exception(e)
+            raise
+    return fut.result()

@@ -44,9 +44,9 @@ from jax.sharding import NamedSharding, PartitionSpec as P
 from jaxik.core._params import Settings, cast_floats
 from jaxik.core._registry import Method
 from jaxik.engine import _step
-from jaxik.core._compile import kernel_compiler_options
+from jaxik.core._compile import kernel_compiler_options, once
 from jaxik.engine._metrics import Metrics
-from jaxik.paths._draw import _draw, _family_sampler, family_table, last_step
+from jaxik.paths._draw import _draw, compile_draw, drawn_shapes, family_table, last_step
 from jaxik.paths._geometry import Path, pose_at
 from jaxik.paths._table import PathTable
 
@@ -171,6 +171,69 @@ def _chunk_runner(method: Method, steps: int, dt: float, dtype_name: str, unroll
     return jax.jit(sharded, compiler_options=kernel_compiler_options(method, dtype_name, devices)), rows, len(devices)
 
 
+def _host_table(table: Settings, dtype_name: str) -> Settings:
+    # Host arrays (the table is NumPy): the jitted kernel takes them as they are, where
+    # jnp.asarray would compile a conversion per leaf shape.
+    return jax.tree.map(lambda x: np.asarray(x, dtype_name) if np.issubdtype(np.asarray(x).dtype, np.floating)
+                        else np.asarray(x), table)
+
+
+def _group_kernel(g: MethodGroup, steps: int, dt: float, dtype_name: str, unroll: int, devices: tuple,
+                  tile: int | None):
+    """A group's jitted chunk kernel, its rows' sharding and the rows of one call."""
+    method = g.method
+    static = ()
+    if method.prepare is not None:
+        static = tuple(sorted(method.prepare(g.table, float(dt)).items()))
+    runner, rows_sharding, n_dev = _chunk_runner(method, steps, float(dt), dtype_name, unroll, devices, static)
+    # Fixed tiles: every call computes exactly `tile` rows per device, whatever the chunk
+    # size and the device count, so every row goes through the same compiled code on the
+    # same shapes and computes bit-identically wherever it falls (XLA's vectorised loops
+    # and fusions depend on the shape: issue 10 item 10).
+    per_call = (tile or (TILE if method.is_step else SOLVER_TILE)) * n_dev
+    return runner, rows_sharding, per_call
+
+
+def compile_kernel(family, g: MethodGroup, *, steps: int, dt: float, dtype_name: str, unroll: int = DEFAULT_UNROLL,
+                   devices: Sequence | None = None, tile: int | None = None) -> None:
+    """Compile group ``g``'s chunk kernel for ``family``'s paths, once in this process
+    (:func:`jaxik.core._compile.once`: a thread that needs it while another compiles it
+    waits), from the paths' shapes, so it needs no drawn path."""
+    devices = tuple(jax.local_devices() if devices is None else devices)
+    runner, rows_sharding, per_call = _group_kernel(g, int(steps), float(dt), dtype_name, unroll, devices, tile)
+    with jax.enable_x64(dtype_name == "float64"):
+        table = _host_table(g.table, dtype_name)
+        shared = family_table(family, int(steps), float(dt), dtype_name)
+        if shared is not None:
+            replicated = NamedSharding(jax.sharding.Mesh(np.asarray(devices), ("rows",)), P())
+            shared = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=replicated), shared)
+        paths = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=rows_sharding),
+                             drawn_shapes(family, dtype_name, per_call))
+        sidx = jax.ShapeDtypeStruct((per_call,), np.int32, sharding=rows_sharding)
+        hold = np.asarray(np.inf, dtype_name)
+        # One compile per program: the kernel, the paths' family and the group's table shapes.
+        key = ("chunk kernel", runner, family, per_call,
+               tuple((x.shape, x.dtype.str) for x in jax.tree.leaves(table)), jax.tree.structure(table))
+        once(key, lambda: runner.lower(paths, shared, sidx, table, hold).compile())
+
+
+def compile_ahead(family, groups: Sequence[MethodGroup], *, steps: int, dt: float, dtype_name: str,
+                  unroll: int = DEFAULT_UNROLL, devices: Sequence | None = None,
+                  tile: int | None = None) -> list[concurrent.futures.Future]:
+    """Start compiling ``family``'s draw program and ``groups``' kernels side by side in
+    background threads (XLA compiles with the GIL released, one core each) and return at
+    once, with their futures: a run calls it for every group of its chunks before the
+    first, so that a later chunk's kernels compile while the first chunk runs instead of
+    after it; :func:`run_chunk` waits for a kernel being compiled here rather than
+    compiling it again. A failed compile is raised by the ``run_chunk`` that needs it."""
+    pool = concurrent.futures.ThreadPoolExecutor(len(groups) + 1, thread_name_prefix="jaxik-compile")
+    futures = [pool.submit(compile_draw, family, dtype_name)]
+    futures += [pool.submit(compile_kernel, family, g, steps=steps, dt=dt, dtype_name=dtype_name, unroll=unroll,
+                            devices=devices, tile=tile) for g in groups]
+    pool.shutdown(wait=False)
+    return futures
+
+
 def run_chunk(
     family, trajectory: np.ndarray, setting: np.ndarray, groups: Sequence[MethodGroup], *, seed: int, steps: int,
     dt: float, dtype_name: str, unroll: int = DEFAULT_UNROLL, devices: Sequence | None = None,
@@ -206,33 +269,17 @@ def run_chunk(
         mine = np.flatnonzero(local[setting] >= 0)
         if mine.size == 0:
             return None
-        method = g.method
-        static = ()
-        if method.prepare is not None:
-            static = tuple(sorted(method.prepare(g.table, float(dt)).items()))
-        runner, rows_sharding, n_dev = _chunk_runner(method, steps, float(dt), dtype_name, unroll, devices, static)
-        # Fixed tiles: every call computes exactly `tile` rows per device, whatever the
-        # chunk size and the device count, so every row goes through the same compiled
-        # code on the same shapes and computes bit-identically wherever it falls (XLA's
-        # vectorised loops and fusions depend on the shape: issue 10 item 10).
+        runner, rows_sharding, per_call = _group_kernel(g, steps, float(dt), dtype_name, unroll, devices, tile)
         r = trajectory[mine]
-        per_call = (tile or (TILE if method.is_step else SOLVER_TILE)) * n_dev
         size = math.ceil(r.size / per_call) * per_call
         pos = np.concatenate([mine, np.full(size - r.size, mine[-1])])  # row positions in the chunk
         parts_m, parts_x = [], []
+        # Compiled from the paths' shapes while the draw runs (or found compiled ahead).
+        compile_kernel(family, g, steps=steps, dt=dt, dtype_name=dtype_name, unroll=unroll, devices=devices,
+                       tile=tile)
         with jax.enable_x64(dtype_name == "float64"):
-            # Host arrays (the table is NumPy): the jitted kernel takes them as they are,
-            # where jnp.asarray would compile a conversion per leaf shape.
-            table = jax.tree.map(lambda x: np.asarray(x, dtype_name) if np.issubdtype(np.asarray(x).dtype, np.floating)
-                                 else np.asarray(x), g.table)
+            table = _host_table(g.table, dtype_name)
             hold_arr = np.asarray(hold, dtype_name)
-            if not drawing.done():  # compile the kernel from the paths' shapes meanwhile
-                shapes = jax.eval_shape(_family_sampler(family, dtype_name), np.uint32(0),
-                                        np.zeros(per_call, np.uint32))
-                spec = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=rows_sharding),
-                                    shapes)
-                sidx_spec = jax.ShapeDtypeStruct((per_call,), np.int32, sharding=rows_sharding)
-                runner.lower(spec, shared, sidx_spec, table, hold_arr).compile()
             drawn = drawing.result()
             for lo in range(0, size, per_call):
                 at = pos[lo:lo + per_call]

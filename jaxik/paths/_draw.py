@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Int
 
-from jaxik.core._compile import path_options
+from jaxik.core._compile import once, path_options
 from jaxik.core._params import Settings
 from jaxik.core._run_keys import check_dt_in_dtype, check_run_value, hold_seconds
 from jaxik.core._trajectory import Trajectory
@@ -103,9 +103,38 @@ def _draw(fam, seed: int, ids: np.ndarray, dtype_name: str) -> Path:
     size = max(1, math.ceil(ids.size / DRAW_TILE)) * DRAW_TILE
     padded = np.concatenate([ids, np.full(size - ids.size, ids[-1] if ids.size else 0, np.uint32)])
     with jax.enable_x64(dtype_name == "float64"):
-        draw = _family_sampler(fam, dtype_name)
+        draw = compile_draw(fam, dtype_name)
         tiles = [draw(np.uint32(seed), padded[lo:lo + DRAW_TILE]) for lo in range(0, size, DRAW_TILE)]
         return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[: ids.size], *tiles)
+
+
+def _traced_draw(fam, dtype_name: str):
+    """The draw program of one tile traced once per family and dtype (``jax.stages.Traced``):
+    its compile and the drawn paths' shapes (:func:`drawn_shapes`) both start from it."""
+    def trace():
+        with jax.enable_x64(dtype_name == "float64"):
+            return _family_sampler(fam, dtype_name).trace(np.uint32(0), np.zeros(DRAW_TILE, np.uint32))
+    return once(("traced draw", fam, dtype_name), trace)
+
+
+def compile_draw(fam, dtype_name: str):
+    """The draw program of ``(fam, dtype_name)``, compiled once in this process whichever
+    thread asks first (:func:`jaxik.core._compile.once`: the batch engine compiles it ahead,
+    beside the kernels); call it under ``jax.enable_x64`` for float64."""
+    def build():
+        traced = _traced_draw(fam, dtype_name)
+        with jax.enable_x64(dtype_name == "float64"):
+            traced.lower().compile()
+    once(("draw", fam, dtype_name), build)
+    return _family_sampler(fam, dtype_name)
+
+
+def drawn_shapes(fam, dtype_name: str, n: int):
+    """The shapes and dtypes of ``n`` drawn paths of ``(fam, dtype_name)`` (``jax.ShapeDtypeStruct``
+    leaves, each with the leading axis ``n``): what a kernel is compiled for before its
+    paths are drawn, from the one traced draw program."""
+    tile = _traced_draw(fam, dtype_name).out_info
+    return jax.tree.map(lambda x: jax.ShapeDtypeStruct((n, *x.shape[1:]), x.dtype), tile)
 
 
 @functools.lru_cache(maxsize=32)

@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
-from jaxik.batch._batch import chunk_columns, assemble, group_settings, make_plan
+from jaxik.batch._batch import assemble, chunk_columns, compile_chunks, group_settings, make_plan
 from jaxik.batch._table import setting_columns, settings_frame
 from jaxik.core import _registry
 from jaxik.runs import _distributed as dist
@@ -157,6 +157,9 @@ def compute(out: FsPath, sweep: Sweep, todo: list[Task], progress=None) -> dict:
     pending = [t for t in todo if not (parts / t.part_name(sweep)).is_file()]
     rows_done = 0
     t0 = time.perf_counter()
+    for f, fam in enumerate(sweep.families):
+        compile_chunks(fam, plan, [t.chunk for t in pending if t.family_index == f], groups, steps=sweep.steps,
+                       dt=sweep.dt, dtype_name=sweep.dtype)
     for t in pending:
         fam = sweep.families[t.family_index]
         cols = chunk_columns(fam, plan, t.chunk, groups, seed=sweep.seed, steps=sweep.steps, dt=sweep.dt,
@@ -362,7 +365,7 @@ def _run(sweep: Sweep, out: FsPath, group, *, resume, force, outputs, paper, pro
 
 def _run_claimed(sweep: Sweep, out: FsPath, group, prepare, *, outputs, paper, progress,
                  stage=None) -> SweepResult:
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     started_at = _dt.datetime.now().isoformat(timespec="seconds")
     compile0 = compile_seconds()
     all_tasks = tasks(sweep)
@@ -378,6 +381,9 @@ def _run_claimed(sweep: Sweep, out: FsPath, group, prepare, *, outputs, paper, p
             progress(done[0], total)
 
     stats = compute(out, sweep, todo, progress=step)
+    # The CPU seconds of every thread beside the wall seconds: on 2 cores, a stage whose
+    # CPU is twice its wall cannot go faster by overlapping more.
+    stats["compute_cpu_s"] = time.process_time() - cpu_start
     # The compile of the kernels and the paths' draw program, summed over the threads
     # that compile them side by side (so it may exceed compute_s).
     stats["compile_s"] = compile_seconds() - compile0
@@ -431,7 +437,8 @@ def _run_claimed(sweep: Sweep, out: FsPath, group, prepare, *, outputs, paper, p
     # (the report's figures, paths and the seed's scenario) and sizes.
     parts = {f"{name}_parts_s": r["cost"] for name, r in results.items() if "cost" in r}
     meta_outputs = {**cost, **parts, "bytes": output_sizes(out), "peak_rss_mb_after": peaks}
-    write_meta(out, sweep, {**environment(), "wall_s": wall, **stats, "rows": len(runs), "paper": bool(paper),
+    write_meta(out, sweep, {**environment(), "wall_s": wall, "cpu_s": time.process_time() - cpu_start, **stats,
+                            "rows": len(runs), "paper": bool(paper),
                             "started_at": started_at, "command": list(sys.argv), "git_dirty": git_dirty(),
                             "total_compile_s": compile_seconds() - compile0, "peak_rss_mb": peak_rss_mb(),
                             "outputs": meta_outputs,
