@@ -25,7 +25,9 @@ vs GPU) or CPUs with different vector units, nor for another ``TILE``.
 
 The methods of a chunk run side by side in threads (XLA compiles and runs with the GIL
 released), and each kernel compiles from the drawn paths' shapes while the draw program
-compiles: on a small sweep the compile times overlap instead of adding up.
+compiles: on a small sweep the compile times overlap instead of adding up. A run of
+several chunks starts every kernel it needs compiling before its first chunk
+(:func:`compile_ahead`), and each program compiles once whichever thread asks first.
 """
 
 from __future__ import annotations
