@@ -6,6 +6,7 @@
     python benchmarks/bench_oracle.py --ratio --paths 256 --baseline /work/main
                                   # issue 18's measure: oracle / relay through run_batch, one process
     python benchmarks/bench_oracle.py --profile             # the oracle kernel's time by XLA kernel (thunk)
+    python benchmarks/bench_oracle.py --ik-rate             # the floor: the probe's cost a cell against the relay's
 
 ``--ratio``: the relay and the oracle through ``jaxik.run_batch`` (seed_like, default
 settings, float32, every step run: no hold; host devices), warm, in interleaved rounds
@@ -75,6 +76,8 @@ def main():
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--baseline", default=None, help="a checkout whose oracle kernel is timed alongside (--ratio)")
     ap.add_argument("--profile", action="store_true", help="the kernel's time by XLA thunk, 2 paths x 600 steps")
+    ap.add_argument("--ik-rate", action="store_true",
+                    help="the probe (IK + indicators) per cell by kernel size, and the relay per path-step, one process")
     ap.add_argument("--legacy-fusion", action="store_true",
                     help="XLA_FLAGS=--xla_cpu_use_fusion_emitters=false (read when the backend starts)")
     args = ap.parse_args()
@@ -86,6 +89,8 @@ def main():
         return ratio(args.paths, args.steps, args.dt, args.rounds, args.baseline)
     if args.profile:
         return profile()
+    if args.ik_rate:
+        return ik_rate(args.paths, args.steps, args.dt, args.rounds)
 
     devices = jax.local_devices()
     n_dev = len(devices)
@@ -210,6 +215,66 @@ def ratio(n: int, steps: int, dt: float, rounds: int, baseline: str | None):
         "over_relay": {k: round(v / med["relay"], 1) for k, v in med.items() if k != "relay"},
         "first_call_s": first, "kernel_compile_s": {k: round(v, 2) for k, v in compile_s.items()},
         "load_avg": os.getloadavg(),
+    }))
+
+
+def ik_rate(n: int, steps: int, dt: float, rounds: int):
+    """The floor under any exact oracle: its probe (IK and indicators, the kernel's own
+    ``_probe_cells``) costs per cell, one device, 8 steps x B cells a kernel (B = 48: the
+    kernel's probe blocks; up to 4096), the kernels looped inside one call, against the relay's cost per path-step through
+    ``run_batch`` (``n`` seed_like paths x ``steps``, every step run, process CPU time over
+    path-steps), in interleaved rounds of one process. ``cells_per_path_step`` (from one
+    ``oracle_batch`` of 16 rows) times the best rate, over the relay's CPU per path-step,
+    is the oracle/relay ratio its probes alone would cost."""
+    from jaxik.core._program import Pose
+    from jaxik.methods import _oracle_cells
+
+    traj = jaxik.sample_paths("seed_like", 0, np.arange(16), steps, dt)
+    settings = jaxik.Settings()
+    S = 8
+    poses = Pose(*(jnp.asarray(x[0, :S]) for x in (traj.r, traj.a, traj.b)))
+    sizes = (48, 256, 1024, 4096)
+    reps = {b: max(1, 400_000 // (S * b)) for b in sizes}
+
+    def looped(p, q7):
+        # ``reps`` kernels in one call (a loop whose every iteration moves the cells by
+        # +0, so that XLA cannot hoist the probe out of it): no Python dispatch per kernel.
+        def one(i, acc):
+            q, ok, J = jax.vmap(_oracle_cells._probe_cells, in_axes=(0, None, None, None))(
+                p, q7 + acc * 0, settings.arm, settings.gen)
+            return acc + jnp.where(ok, J + q[0], 0).sum() * 0
+        return jax.lax.fori_loop(0, reps[q7.shape[0]], one, jnp.zeros((), q7.dtype))
+
+    at = jax.jit(looped)
+    q7s = {b: jnp.linspace(-0.5, 0.5, b, dtype=jnp.float32) for b in sizes}
+    for b in sizes:
+        jax.block_until_ready(at(poses, q7s[b]))
+    relay = lambda: jaxik.run_batch("seed_like", n, jaxik.Settings(), steps=steps, dt=dt, chunk_size=n)  # noqa: E731
+    relay()
+    half = _oracle_dp.half_width(settings.gen.q7_dot, settings.arm.q7_max, dt, 1)
+    paths = jax.tree.map(jnp.asarray, jaxik.sample_family(family_from_name("seed_like"), 0, np.arange(16)))
+    summ = jax.jit(lambda p, s: _oracle_dp.oracle_batch(p, s, steps, dt, half=half))(
+        paths, jaxik.stack_settings([settings] * 16))
+    # Cells whose probes the kernel computed, per step that a path ran (last_step + 1, or up to its death).
+    ran = np.where(np.asarray(summ.feasible), steps, np.asarray(summ.blocking_step) + 1)
+    cells = float(np.sum(np.asarray(summ.cells_evaluated)) / np.sum(ran))
+    ns = {b: [] for b in sizes}
+    relay_us = []
+    for _ in range(rounds):
+        for b in sizes:
+            c0 = time.process_time()
+            jax.block_until_ready(at(poses, q7s[b]))
+            ns[b].append((time.process_time() - c0) / reps[b] / (S * b) * 1e9)
+        c0 = time.process_time()
+        relay()
+        relay_us.append((time.process_time() - c0) / (n * steps) * 1e6)
+    best = min(float(np.median(v)) for v in ns.values())
+    r_us = float(np.median(relay_us))
+    print(json.dumps({
+        "probe_cpu_ns_per_cell": {f"8x{b}": round(float(np.median(v)), 1) for b, v in ns.items()},
+        "relay_cpu_us_per_path_step": round(r_us, 3), "cells_per_path_step": round(cells, 1),
+        "probes_alone_over_relay": round(cells * best / 1e3 / r_us, 1),
+        "load_avg": os.getloadavg(), "xla_flags": os.environ.get("XLA_FLAGS", ""),
     }))
 
 
