@@ -55,6 +55,11 @@ A :class:`Method` is one registry entry. The contract:
   :class:`jaxik.core._program.Ahead` whose ``pose(i)`` is the program pose ``i`` steps
   ahead, clipped to ``lookahead`` steps by the engine (:func:`jaxik.engine._step.step`):
   causal by construction (the preview generator). A look-ahead step has no ``stages``.
+- ``shared_pose`` (a step's, default False): the engine hands the step and the metrics
+  one computed copy of the step's program pose (:func:`jaxik.engine._step.step`), where
+  XLA CPU otherwise evaluates the path again, scalar ``sin``/``cos`` calls included, in
+  each kernel that reads the pose (the gradient resolver: 25 against 9 calls per row and
+  step; a relay step shares its pose already, as the operand of its J± ``cond``).
 - ``legacy_fusion`` (a step's): the dtypes in which its programs compile with XLA CPU's
   legacy fusion emitters on CPU (:func:`jaxik.core._compile.kernel_compiler_options`;
   they compile a step about twice as fast). Default float32 only, where every step's rows
@@ -125,6 +130,7 @@ class Method:
     levels: tuple[str, ...] = LEVELS
     lookahead: Callable[[Any, Any], Any] | None = None
     legacy_fusion: tuple[str, ...] = ("float32",)
+    shared_pose: bool = False
     # A generic solver's numbers per cell: its value and the 6 joints, old and new, plus temporaries.
     grid_numbers: int = 16
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from jaxik.core._params import Settings
@@ -36,6 +37,8 @@ def step(carry: Carry, pose: Pose, s, t, k, settings: Settings, dt, method: Meth
 
     ``program(j)``: the program pose of step ``j`` (any step; the caller clips it to the
     path's sampled steps), needed by a look-ahead method only (``method.lookahead``)."""
+    if method.shared_pose:
+        pose = shared(pose, k)
     if method.lookahead is None:
         gen_state, out = method.update(carry.gen, pose, settings, dt)
     else:
@@ -43,6 +46,14 @@ def step(carry: Carry, pose: Pose, s, t, k, settings: Settings, dt, method: Meth
             raise ValueError(f"method {method.name!r} reads the program path ahead: its caller must give program(j)")
         gen_state, out = method.update(carry.gen, pose, settings, dt, ahead(program, k, method.lookahead(settings, dt)))
     return advance(carry, gen_state, out, pose, s, t, k, settings, dt)
+
+
+def shared(pose: Pose, k) -> Pose:
+    """``pose`` as computed arrays, for :attr:`jaxik.core._registry.Method.shared_pose`: the
+    operand of a ``cond`` on the step index (always true, not folded), which XLA CPU
+    computes once for all its readers (an ``optimization_barrier`` there changed neither
+    the compiled kernels nor the cost: measured, benchmarks/README.md)."""
+    return jax.lax.cond(jnp.asarray(k) >= 0, lambda p: p, lambda p: jax.tree.map(jnp.zeros_like, p), pose)
 
 
 def ahead(program, k, reach) -> Ahead:

@@ -142,7 +142,7 @@ GRADIENT = Method(
     "gradient",
     "A Liégeois-type gradient resolver: q̇7 = clip(−k·a(J)·∂Φ/∂q7, ±q̇7*), Φ a soft max of the "
     "enabled indicators (jaxik.methods._gradient); the run's Φ and ∂Φ/∂q7 are GeneratorOutput.J_plus / J_minus.",
-    params=GradientParams, init=init, update=_method_update)
+    params=GradientParams, init=init, update=_method_update, shared_pose=True)
 
 __all__ = ["GRADIENT", "GradientParams", "GradientState", "init", "potential", "potential_and_slope", "update",
            "simulate_gradient"]
