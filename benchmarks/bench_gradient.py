@@ -14,7 +14,12 @@ this tree's ``shared_pose`` (when ROOT's has none): the step against the engine 
 and best wall time, its median process CPU time per trajectory-step, the ratios of the
 medians to the relay, each case's ``n_emitted``/``completed`` sums (the runs agree), and
 the load average before and after. Prints one JSON line. Results: benchmarks/README.md,
-"The gradient resolver".
+"The gradient resolver against the relay".
+
+Measured 2026-12-18 on the shared 2-core machine (float32, 512 x 3001, 5 rounds, load
+5.9-6.6, ``--baseline`` = d4f6f8e): CPU-µs per trajectory-step relay 0.295, gradient 0.393
+(1.33x; wall 1.32x), the jax.jvp gradient of d4f6f8e 0.678 (2.30x; wall 2.18x), and that
+one with this tree's shared pose 0.486 (1.65x; wall 1.57x).
 """
 
 from __future__ import annotations
@@ -45,10 +50,11 @@ def _baseline_methods(root: str) -> dict:
     mod = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = mod  # its dataclasses look their module up
     spec.loader.exec_module(mod)
-    out = {"baseline gradient": mod.GRADIENT}
     mine = _registry.get("gradient")
+    # On this tree's GradientParams (the settings' params type; the fields are the same).
+    out = {"baseline gradient": dataclasses.replace(mod.GRADIENT, params=mine.params)}
     if getattr(mine, "shared_pose", False) and not getattr(mod.GRADIENT, "shared_pose", False):
-        out["baseline gradient, shared pose"] = dataclasses.replace(mod.GRADIENT, shared_pose=True)
+        out["baseline gradient, shared pose"] = dataclasses.replace(out["baseline gradient"], shared_pose=True)
     return out
 
 

@@ -6,10 +6,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 import jaxik
-from jaxik.methods import _gradient as G
+from jaxik.core._kinematics import ik_joints, joint_slopes
 from jaxik.core._params import ArmParams, GeneratorParams, Settings
+from jaxik.methods import _gradient as G
 
 
 def _poses(rng, n):
@@ -25,8 +27,7 @@ def _poses(rng, n):
     return r, rot(np.array([0.0, 1.0, 0.0])), rot(np.array([0.0, 0.0, 1.0]))
 
 
-@jax.jit
-def _slope_and_fd(r, a, b, q7, eps):
+def _slope_and_fd_impl(r, a, b, q7, eps):
     arm, gen, tau = ArmParams(), GeneratorParams(), jnp.asarray(0.05, r.dtype)
 
     def one(r, a, b, x):
@@ -40,13 +41,58 @@ def _slope_and_fd(r, a, b, q7, eps):
     return jax.vmap(one)(r, a, b, q7)
 
 
-def test_slope_matches_central_differences_float64():
+_slope_and_fd = jax.jit(_slope_and_fd_impl)
+_slope_and_fd_legacy = jax.jit(_slope_and_fd_impl, compiler_options={"xla_cpu_use_fusion_emitters": False})
+
+
+@jax.jit
+def _hand_and_jvp(r, a, b, q7):
+    """The hand slope and joints' derivatives beside ``jax.jvp``'s of the same functions."""
+    arm, gen, tau = ArmParams(), GeneratorParams(), jnp.asarray(0.05, r.dtype)
+
+    def one(r, a, b, x):
+        pose = jaxik.Pose(r, a, b)
+        one_ = jnp.ones_like(x)
+        _, d_jvp = jax.jvp(lambda y: G.potential(pose, y, arm, gen, tau)[0], (x,), (one_,))
+        _, d_hand, _ = G.potential_and_slope(pose, x, arm, gen, tau)
+        q, dq_jvp = jax.jvp(lambda y: jnp.stack(ik_joints(r, a, b, y, arm)[0]), (x,), (one_,))
+        n, den = joint_slopes(tuple(q[i] for i in range(6)), arm)
+        return d_hand, d_jvp, jnp.stack(n) / den, dq_jvp, q
+
+    return jax.vmap(one)(r, a, b, q7)
+
+
+@settings(max_examples=8, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), x64=st.booleans())
+def test_hand_slope_equals_jvp(seed, x64):
+    """The hand-written derivatives (joints, then Φ) against ``jax.jvp`` of the IK and of Φ
+    on random poses and base positions, away from the IK's singular positions (sin q3,
+    sin q5 and ρ near 0, where both are ill-conditioned); float32 and float64."""
+    with jax.enable_x64(x64):
+        dtype = np.float64 if x64 else np.float32
+        rng = np.random.default_rng(seed)
+        r, a, b = (x.astype(dtype) for x in _poses(rng, 64))
+        q7 = rng.uniform(-0.5, 0.5, 64).astype(dtype)
+        d_hand, d_jvp, dq_hand, dq_jvp, q = (np.asarray(x, np.float64) for x in _hand_and_jvp(r, a, b, q7))
+    tol = 1e-12 if x64 else 3e-5  # measured: 1.4e-15 and 4.5e-6 (relative, joints; 2000 poses)
+    well = np.isfinite(d_jvp) & (np.abs(np.sin(q[:, 2])) > 0.05) & (np.abs(np.sin(q[:, 4])) > 0.05)
+    assert well.sum() >= 32
+    scale = np.maximum(1, np.abs(dq_jvp[well]))
+    assert np.max(np.abs(dq_hand[well] - dq_jvp[well]) / scale) < tol
+    assert np.max(np.abs(d_hand[well] - d_jvp[well]) / np.maximum(1, np.abs(d_jvp[well]))) < tol
+
+
+@pytest.mark.parametrize("legacy", [False, True], ids=["default emitters", "legacy emitters"])
+def test_slope_matches_central_differences_float64(legacy):
+    # Under XLA CPU's legacy fusion emitters too: they compiled the jax.jvp tangent of the
+    # IK wrong in float64 (23 of 400 poses off by up to 6e-2); the hand slope is right there.
+    fn = _slope_and_fd_legacy if legacy else _slope_and_fd
     with jax.enable_x64(True):
         rng = np.random.default_rng(0)
         n = 400
         r, a, b = _poses(rng, n)
         q7 = rng.uniform(-0.3, 0.3, n)
-        d, fd1, fd2 = (np.asarray(x) for x in _slope_and_fd(r, a, b, q7, 1e-5))
+        d, fd1, fd2 = (np.asarray(x) for x in fn(r, a, b, q7, 1e-5))
         ok = np.isfinite(d)
         # Away from kinks (|q_i| and the max inside J1 switch): the two step sizes agree.
         smooth = ok & (np.abs(fd1 - fd2) < 1e-7)

@@ -46,17 +46,19 @@ def kernel_compiler_options(method: Method, dtype_name: str, devices: Sequence) 
     float64 for the steps without a tangent), unless ``XLA_FLAGS`` names the choice (the
     user's, or the CLI's, wins).
 
-    Why: the default (new) emitters compile the gradient resolver's forward-mode tangent
-    of the IK into per-element calls of outlined functions, scalar code: its step costs
-    ~5x the relay's, against ~2x with the legacy emitters (benchmarks/README.md, "The
-    gradient resolver"), and they compile a step's program in about half the time
-    (``simulate``'s relay scan: 3.3 against 6.3 s in float32 under load; 2.1-2.5 against
-    4.5-5.0 s in float64). The relay's and the fixed base's float32 rows are bit-identical
-    under both, and ``run_sweep.py`` already compiles every float32 sweep with them, so the
-    library's float32 rows equal the CLI's for every step method. In float64 the relay's,
-    the fixed base's and the preview's rows agree with the default emitters' to the last
-    bit or one ulp (tests/test_compile.py); the gradient keeps the default emitters there,
-    where the legacy ones compute a wrong tangent (tests/test_gradient.py). Never for
+    Why: the default (new) emitters compiled the gradient resolver's former forward-mode
+    tangent of the IK into per-element calls of outlined functions, scalar code (its step
+    ~5x the relay's, against ~2x with the legacy emitters; its slope is now written by
+    hand: benchmarks/README.md, "The gradient resolver against the relay"), and they
+    compile a step's program in about half the time (``simulate``'s relay scan: 3.3
+    against 6.3 s in float32 under load; 2.1-2.5 against 4.5-5.0 s in float64). The
+    relay's and the fixed base's float32 rows are bit-identical under both, and
+    ``run_sweep.py`` already compiles every float32 sweep with them, so the library's
+    float32 rows equal the CLI's for every step method. In float64 the relay's, the fixed
+    base's and the preview's rows agree with the default emitters' to the last bit or one
+    ulp (tests/test_compile.py); the gradient keeps the default emitters there (the legacy
+    ones computed its former jax.jvp tangent wrong; its hand slope is right under both,
+    tests/test_gradient.py, but its float64 rows under them are unchecked). Never for
     whole-path solvers (measured separately, benchmarks/bench_oracle.py)."""
     return legacy_fusion_options(dtype_name, devices, method.legacy_fusion) if method.is_step else None
 

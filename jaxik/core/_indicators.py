@@ -76,3 +76,29 @@ def combine_values(J, enabled: Bool[Array, "6"], reachable: Bool[Array, ""]) -> 
     for i in range(1, 6):
         j = jnp.maximum(j, jnp.where(enabled[..., i], J[i], ninf))
     return jnp.where(reachable, j, jnp.inf)
+
+
+def indicator_slopes(q, dq, r, q7, arm: ArmParams):
+    """The derivatives ``∂J_i/∂q7`` of :func:`indicator_values` as ``((m1, ..., m6), d)``,
+    ``∂J_i = m_i / d``, from the joints ``q`` and their derivatives ``dq = ((n1, ..., n6), d)``
+    over the common denominator ``d`` (:func:`jaxik.core._kinematics.joint_slopes`).
+
+    The derivative of ``|x|`` is taken as ``+1`` at ``x = 0`` (as ``jax.jvp``'s) and that of
+    J1's maximum as its largest term's (where two terms tie, ``jax.jvp`` takes half of each:
+    a set of measure zero)."""
+    n, d = dq
+    arm = cast_floats(arm, jnp.result_type(*q))
+    pi = np.pi
+    sq = [jnp.where(x >= 0, 1.0, -1.0).astype(x.dtype) for x in q]
+    j1 = jnp.abs(q7) / arm.q7_max
+    m1 = jnp.where(q7 >= 0, 1.0, -1.0).astype(j1.dtype) * d / arm.q7_max
+    for i in range(6):
+        qm = arm.q_max[..., i]
+        term = jnp.abs(q[i]) / qm
+        m1 = jnp.where(term > j1, sq[i] * n[i] / qm, m1)
+        j1 = jnp.maximum(j1, term)
+    # J2's ρ_r = hypot(x* − q7, y*): ∂ρ_r/∂q7 = −(x* − q7)/ρ_r.
+    x = r[0] - q7
+    m2 = x * d / (jnp.hypot(x, r[1]) * (2 * (arm.L2 + arm.L3 + arm.L4)))
+    a2, a3, a5 = sq[1] * n[1], sq[2] * n[2], sq[4] * n[4]
+    return (m1, m2, (a2 - a3) / pi, -2 * a5 / pi, -(a3 + a5) / pi, -2 * a3 / pi), d

@@ -246,3 +246,47 @@ def ik_joints(r, a, b, q7, arm: ArmParams):
     q6 = _sign(beta) * fm.atan2(jnp.abs(beta), _dot(b, c))  # sign(β) arccos(b·c)
 
     return (q1, q2, q3, q4, q5, q6), reachable
+
+
+def joint_slopes(q, arm: ArmParams):
+    """``∂q_i/∂q7`` of :func:`ik_joints`'s solution ``q`` (six scalars) as the pose stays put,
+    as six numerators over one common denominator: ``((n1, ..., n6), d)``, ``∂q_i = n_i / d``.
+
+    Moving the base by ``dq7`` along x moves the wrist point W by ``−dq7`` along x in the
+    arm's frame and leaves the tool's orientation alone, so the derivatives follow from
+    the arm's own geometry at ``q`` with no IK: the derivative of formula (2)'s solution
+    (docs/method.md, "Inverse kinematics: formula (2), read") written by hand, which
+    tests/test_gradient.py checks against ``jax.jvp`` of :func:`ik_joints`:
+
+    - W's distance from the z axis ``ρ = L2 cos q2 + L3 cos φ`` (``φ = q2 + q3``) grows by
+      ``sin q1`` and its azimuth by ``cos q1 / ρ``: ``∂q1 = cos q1 / ρ``;
+    - W's height stays: the planar two-link solve gives ``∂q2 = cos φ sin q1 / (L2 sin q3)``
+      and ``∂φ = −cos q2 sin q1 / (L3 sin q3)``, ``∂q3 = ∂φ − ∂q2``;
+    - the wrist cancels the forearm's turn ``ω = ∂q1·z + ∂φ·x1``: in the forearm frame
+      ``Rz(q1)·Rx(φ)`` the three wrist axes are ``y``, ``(sin q4, 0, cos q4)`` and ``a`` =
+      ``(−cos q4 sin q5, cos q5, sin q4 sin q5)``, and with the wrist's turn
+      ``w = −(∂φ, ∂q1 sin φ, ∂q1 cos φ)`` there ``∂q5 = sin q4 w_x + cos q4 w_z``,
+      ``∂q6 = (sin q4 w_z − cos q4 w_x) / sin q5``, ``∂q4 = w_y − cos q5 ∂q6``.
+
+    Not finite where the IK's own derivative is not (the first singular position ρ = 0,
+    a stretched or folded elbow sin q3 = 0); at the third singular position (|sin q5|
+    below :func:`sin_q5_eps`), where the IK holds q4 = 0, ``∂q4 = 0`` and q6 takes the roll.
+    """
+    dtype = jnp.result_type(*q)
+    arm = cast_floats(arm, dtype)
+    (s1, c1), (s2, c2), (s3, c3), (s4, c4), (s5, c5) = (_sincos(x) for x in q[:5])
+    sp, cp = s2 * c3 + c2 * s3, c2 * c3 - s2 * s3
+    singular = jnp.abs(s5) < sin_q5_eps(dtype)
+    s5 = jnp.where(singular, 1, s5)
+    # Every derivative over one common denominator L2·L3·ρ·sin q3·sin q5, divided by the
+    # caller once at the very end: XLA CPU gives a division with several users a kernel of
+    # its own, which evaluates its operands again.
+    rho = arm.L2 * c2 + arm.L3 * cp
+    u1 = c1 * arm.L2 * arm.L3 * s3  # ∂q1 · d / sin q5, and likewise u2, uphi
+    u2 = cp * s1 * arm.L3 * rho
+    uphi = -c2 * s1 * arm.L2 * rho
+    ux, uy, uz = -uphi, -u1 * sp, -u1 * cp
+    n6 = jnp.where(singular, uy * c5, s4 * uz - c4 * ux)
+    n4 = jnp.where(singular, 0, uy * s5 - c5 * n6)
+    n = (u1 * s5, u2 * s5, (uphi - u2) * s5, n4, (s4 * ux + c4 * uz) * s5, n6)
+    return n, arm.L2 * arm.L3 * rho * s3 * s5

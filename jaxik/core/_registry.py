@@ -65,8 +65,9 @@ A :class:`Method` is one registry entry. The contract:
   they compile a step about twice as fast). Default float32 only, where every step's rows
   were checked; a step lists float64 once its float64 rows under them were checked
   against the default emitters' (tests/test_compile.py, for every method that lists it):
-  the relay, the fixed base and the preview do; the gradient does not (its float64
-  tangent is wrong under them).
+  the relay, the fixed base and the preview do; the gradient does not (its float64 rows
+  under them are unchecked: its slope is right there since it is written by hand,
+  tests/test_gradient.py, but the jax.jvp tangent it replaced was wrong there).
 
 The method is static per group: ``Settings.method`` is pytree metadata, so the batch
 engine compiles one kernel per method and runs each chunk's rows of a method through

@@ -15,15 +15,20 @@ Issue 9, section 2, the textbook local competitor of the seed's relay:
   continuous in J, and below ``J_th`` the base holds exactly still, as the seed wants
   ("the base moves only while some indicator exceeds J_th"); a sigmoid would creep
   everywhere. ``width = 0`` is the hard switch ``J > J_th``.
-- **Derivative.** ``∂Φ/∂q7`` by ``jax.jvp`` through the closed-form IK and the indicators
-  (:func:`jaxik.core._program.probe`, the relay's own), one forward-mode tangent: the
-  primal of the same call is the emitted program, so a step costs one IK with its tangent.
+- **Derivative.** ``∂Φ/∂q7 = Σ_i w_i ∂J_i/∂q7`` (``w`` the soft max's weights), with the
+  joints' derivatives written out by hand from the probe's own joints
+  (:func:`jaxik.core._kinematics.joint_slopes`: the base's move shifts the wrist point by
+  ``−dq7`` along x and leaves the orientation alone) and the indicators' from those
+  (:func:`jaxik.core._indicators.indicator_slopes`): the derivative of the same
+  closed-form IK and indicators (:func:`jaxik.core._program.probe`, the relay's own) that
+  ``jax.jvp`` computes (tests/test_gradient.py checks both against it and against central
+  differences), at a fraction of a tangent's cost; the probe is the emitted program.
 - **Stops.** An unreachable pose stops the run ("unreachable") and is not emitted, as for
   the relay; there is no dead end (``stop_reason`` is never "dead end").
 
 Outputs follow the relay's :class:`jaxik.GeneratorOutput` contract, so every metric applies.
 There are no probes: ``J_plus`` carries ``Φ`` and ``J_minus`` carries ``∂Φ/∂q7`` at this
-step (for recordings), and :class:`GradientState` holds both as well.
+step (for recordings), and :class:`GradientState` holds ∂Φ/∂q7 as well.
 """
 
 from __future__ import annotations
@@ -36,6 +41,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
+from jaxik.core._indicators import indicator_slopes
+from jaxik.core._kinematics import joint_slopes
 from jaxik.core._params import ArmParams, GeneratorParams, Settings, cast_floats
 from jaxik.core._program import STOP_NONE, STOP_UNREACHABLE, GeneratorOutput, Pose, probe
 from jaxik.core._registry import Method
@@ -63,13 +70,16 @@ class GradientParams:
 class GradientState(NamedTuple):
     q7: Float[Array, ""]
     stopped: Bool[Array, ""]
-    phi: Float[Array, ""]  # Φ at the last step's q7
-    dphi: Float[Array, ""]  # ∂Φ/∂q7 there
+    # ∂Φ/∂q7 at the last step's q7. Not Φ (GeneratorOutput.J_plus has it): held in the
+    # carry, Φ would be a second output of the soft max, whose six exponentials XLA CPU
+    # then computes in kernels of their own (benchmarks/README.md, "The gradient resolver
+    # against the relay").
+    dphi: Float[Array, ""]
 
 
 def init(dtype=jnp.float32, q7_0=0.0) -> GradientState:
     z = jnp.zeros((), dtype)
-    return GradientState(q7=jnp.asarray(q7_0, dtype), stopped=jnp.asarray(False), phi=z, dphi=z)
+    return GradientState(q7=jnp.asarray(q7_0, dtype), stopped=jnp.asarray(False), dphi=z)
 
 
 def potential(pose: Pose, q7, arm: ArmParams, gen: GeneratorParams, tau):
@@ -80,19 +90,46 @@ def potential(pose: Pose, q7, arm: ArmParams, gen: GeneratorParams, tau):
 
 
 def potential_and_slope(pose: Pose, q7, arm: ArmParams, gen: GeneratorParams, tau):
-    """``(Φ, ∂Φ/∂q7, probe)`` by one forward-mode tangent through the IK and indicators.
+    """``(Φ, ∂Φ/∂q7, probe)``: the probe of :func:`potential`, and Φ with its slope
+    ``∂Φ/∂q7 = Σ_i w_i ∂J_i/∂q7`` (``w`` the soft max's weights over the enabled
+    indicators) from the probe's joints and the joints' derivatives, written out by hand
+    (:func:`jaxik.core._kinematics.joint_slopes`, :func:`jaxik.core._indicators.indicator_slopes`).
 
-    Cost: XLA CPU's default fusion emitters compile this tangent of the six-joint IK
-    into per-element calls of outlined functions (scalar code): a gradient step then
-    costs ~5x the relay's. The legacy emitters do not, and the batch kernel compiles
-    float32 steps with them (:func:`jaxik.core._compile.kernel_compiler_options`, as
-    ``run_sweep.py`` does for float32 sweeps): ~2x the relay's step (benchmarks/README.md,
-    "The gradient resolver"). In float64 they compute a wrong tangent (tests/test_gradient.py),
-    so float64 keeps the default emitters.
+    Why not ``jax.jvp`` (the law is the same, tests/test_gradient.py checks the slope
+    against it and against central differences): the jvp's tangent is a second IK's worth
+    of XLA kernels beside the probe's, where the hand slope reads the probe's joints and
+    costs one kernel of multiply-adds and five polynomial sines and cosines, and XLA CPU's
+    legacy fusion emitters compile the jvp's float64 tangent wrong (benchmarks/README.md,
+    "The gradient resolver against the relay": 1.33x the relay's step, against 2.3x).
     """
-    one = jnp.ones_like(q7)
-    phi, dphi, aux = jax.jvp(lambda x: potential(pose, x, arm, gen, tau), (q7,), (one,), has_aux=True)
-    return phi, dphi, aux
+    q, ok, J, Jt = probe(pose, q7, arm, gen)
+    # The slope reads the probe's joints and indicators as the arrays they are (behind a
+    # barrier: else XLA folds each slice of the stacks back into the IK, solved again).
+    qb, Jb = jax.lax.optimization_barrier((q, J))
+    qs, Js = tuple(qb[i] for i in range(6)), tuple(Jb[i] for i in range(6))
+    dJ = indicator_slopes(qs, joint_slopes(qs, arm), pose.r, q7, arm)
+    phi, dphi = soft_max(Js, dJ, gen.indicators, tau)
+    return phi, dphi, (q, ok, J, Jt)
+
+
+def soft_max(J, dJ, enabled, tau):
+    """``Φ = τ·log Σ exp(J_i/τ)`` over the enabled indicators and ``Σ w_i ∂J_i`` (``w`` its
+    weights), from six scalars each (elementwise: no reduction over a size-6 axis);
+    ``dJ = ((m1, ..., m6), d)``, ``∂J_i = m_i / d`` (:func:`jaxik.core._indicators.indicator_slopes`),
+    so that the slope is one division with one user: one XLA CPU kernel."""
+    m, d = dJ
+    ninf = jnp.asarray(-jnp.inf, J[0].dtype)
+    inv_tau = 1 / tau  # one division: J_i / τ has two users, and each would be a kernel
+    z = [jnp.where(enabled[..., i], J[i] * inv_tau, ninf) for i in range(6)]
+    top = z[0]
+    for zi in z[1:]:
+        top = jnp.maximum(top, zi)
+    top = jnp.where(jnp.isfinite(top), top, 0)  # as jax.nn.logsumexp: none enabled gives -inf
+    w = [jnp.exp(zi - top) for zi in z]
+    num, den = w[0] * m[0], w[0]
+    for i in range(1, 6):
+        num, den = num + w[i] * m[i], den + w[i]
+    return tau * (top + jnp.log(den)), num / (den * d)
 
 
 def update(state: GradientState, pose: Pose, settings: Settings, dt, params: GradientParams):
@@ -116,7 +153,7 @@ def update(state: GradientState, pose: Pose, settings: Settings, dt, params: Gra
         direction=jnp.sign(v).astype(jnp.int32), emitted=~state.stopped & ok,
         stop_reason=stop_reason, stopped=stopped,
     )
-    new = GradientState(q7=q7 + v * jnp.asarray(dt, dtype), stopped=stopped, phi=phi, dphi=dphi)
+    new = GradientState(q7=q7 + v * jnp.asarray(dt, dtype), stopped=stopped, dphi=dphi)
     return new, out
 
 
@@ -144,5 +181,5 @@ GRADIENT = Method(
     "enabled indicators (jaxik.methods._gradient); the run's Φ and ∂Φ/∂q7 are GeneratorOutput.J_plus / J_minus.",
     params=GradientParams, init=init, update=_method_update, shared_pose=True)
 
-__all__ = ["GRADIENT", "GradientParams", "GradientState", "init", "potential", "potential_and_slope", "update",
-           "simulate_gradient"]
+__all__ = ["GRADIENT", "GradientParams", "GradientState", "init", "potential", "potential_and_slope", "soft_max",
+           "update", "simulate_gradient"]
