@@ -55,13 +55,19 @@ A :class:`Method` is one registry entry. The contract:
   :class:`jaxik.core._program.Ahead` whose ``pose(i)`` is the program pose ``i`` steps
   ahead, clipped to ``lookahead`` steps by the engine (:func:`jaxik.engine._step.step`):
   causal by construction (the preview generator). A look-ahead step has no ``stages``.
+- ``shared_pose`` (a step's, default False): the engine hands the step and the metrics
+  one computed copy of the step's program pose (:func:`jaxik.engine._step.step`), where
+  XLA CPU otherwise evaluates the path again, scalar ``sin``/``cos`` calls included, in
+  each kernel that reads the pose (the gradient resolver: 25 against 9 calls per row and
+  step; a relay step shares its pose already, as the operand of its J± ``cond``).
 - ``legacy_fusion`` (a step's): the dtypes in which its programs compile with XLA CPU's
   legacy fusion emitters on CPU (:func:`jaxik.core._compile.kernel_compiler_options`;
   they compile a step about twice as fast). Default float32 only, where every step's rows
   were checked; a step lists float64 once its float64 rows under them were checked
   against the default emitters' (tests/test_compile.py, for every method that lists it):
-  the relay, the fixed base and the preview do; the gradient does not (its float64
-  tangent is wrong under them).
+  the relay, the fixed base and the preview do; the gradient does not (its float64 rows
+  under them are unchecked: its slope is right there since it is written by hand,
+  tests/test_gradient.py, but the jax.jvp tangent it replaced was wrong there).
 
 The method is static per group: ``Settings.method`` is pytree metadata, so the batch
 engine compiles one kernel per method and runs each chunk's rows of a method through
@@ -125,6 +131,7 @@ class Method:
     levels: tuple[str, ...] = LEVELS
     lookahead: Callable[[Any, Any], Any] | None = None
     legacy_fusion: tuple[str, ...] = ("float32",)
+    shared_pose: bool = False
     # A generic solver's numbers per cell: its value and the 6 joints, old and new, plus temporaries.
     grid_numbers: int = 16
 
