@@ -126,8 +126,10 @@ def progress_bar(sweep: Sweep, group) -> _Bar:
 # (2026-12-16, relay f32 run_batch 4096 x 3000, 2 host devices, four runs each): first
 # call 5.2-6.2 against 6.6-7.1 s, peak memory 390-395 against 609-618 MB, warm 6.9-7.8
 # against 7.0-7.5 M trajectory-steps/s, the same rows (the default sweep's 6000 x 122
-# columns bit-identical; the suite passes under it). Never for float64: there it computes
-# a wrong forward-mode tangent (the gradient resolver's slope, tests/test_gradient.py).
+# columns bit-identical; the suite passes under it). Not for float64 sweeps: there it
+# computed the gradient resolver's former jax.jvp slope wrong (its slope is now written by
+# hand, right under both, but its float64 rows under them are unchecked); the float64
+# steps that list it take it as a per-kernel option (Method.legacy_fusion).
 LEGACY_FUSION = "--xla_cpu_use_fusion_emitters=false"
 
 
