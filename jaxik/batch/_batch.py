@@ -213,9 +213,9 @@ def compile_chunks(family, plan: BatchPlan, chunks: Sequence[int], groups: list[
                    tile: int | None = None) -> None:
     """Before the first of several chunks, start compiling the kernel of every group with
     rows in any of ``chunks`` (:func:`jaxik.engine._kernel.compile_ahead`), so that the
-    kernels a later chunk needs compile while the first runs. The main job's oracle and
-    gradient rows come after its 6000 relay and fixed-base rows, in its second chunk: they
-    waited for the first chunk to finish before they began to compile."""
+    kernels a later chunk needs compile while the first runs. The main job's gradient and
+    oracle rows come after the 4096 fixed-base and relay rows of its first chunk: their
+    kernels waited for that chunk to finish before they began to compile."""
     if len(chunks) < 2:  # one chunk compiles its kernels side by side already (run_chunk)
         return
     used = np.unique(np.concatenate([plan.setting(plan.rows(c)) for c in chunks]))
