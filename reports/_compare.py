@@ -51,7 +51,7 @@ def binomial_two_sided(k: int, d: int) -> float:
     symmetric, so this is the sum of every outcome no more likely than ``k``, as
     ``scipy.stats.binomtest(k, d, 0.5)`` computes it). Summed in integers and divided once,
     so it is the correctly rounded value; importing scipy.stats for it cost ~0.6 s and
-    ~60 MB of the main job (benchmarks/README.md, "The main job end to end")."""
+    ~60 MB of the main job (benchmarks/README.md, "The main job's CPU")."""
     m = min(k, d - k)
     term, tail = 1, 1  # C(d, 0)
     for i in range(1, m + 1):

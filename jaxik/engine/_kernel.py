@@ -197,10 +197,11 @@ def _group_kernel(g: MethodGroup, steps: int, dt: float, dtype_name: str, unroll
 
 
 def compile_kernel(family, g: MethodGroup, *, steps: int, dt: float, dtype_name: str, unroll: int = DEFAULT_UNROLL,
-                   devices: Sequence | None = None, tile: int | None = None) -> None:
+                   devices: Sequence | None = None, tile: int | None = None):
     """Compile group ``g``'s chunk kernel for ``family``'s paths, once in this process
     (:func:`jaxik.core._compile.once`: a thread that needs it while another compiles it
-    waits), from the paths' shapes, so it needs no drawn path."""
+    waits), from the paths' shapes, so it needs no drawn path. Returns what a call of it
+    takes besides the rows: ``(runner, rows' sharding, rows per call, host table)``."""
     devices = tuple(jax.local_devices() if devices is None else devices)
     runner, rows_sharding, per_call = _group_kernel(g, int(steps), float(dt), dtype_name, unroll, devices, tile)
     with jax.enable_x64(dtype_name == "float64"):
@@ -217,6 +218,7 @@ def compile_kernel(family, g: MethodGroup, *, steps: int, dt: float, dtype_name:
         key = ("chunk kernel", runner, family, per_call,
                tuple((x.shape, x.dtype.str) for x in jax.tree.leaves(table)), jax.tree.structure(table))
         once(key, lambda: runner.lower(paths, shared, sidx, table, hold).compile())
+    return runner, rows_sharding, per_call, table
 
 
 def compile_ahead(family, groups: Sequence[MethodGroup], *, steps: int, dt: float, dtype_name: str,
@@ -271,16 +273,14 @@ def run_chunk(
         mine = np.flatnonzero(local[setting] >= 0)
         if mine.size == 0:
             return None
-        runner, rows_sharding, per_call = _group_kernel(g, steps, float(dt), dtype_name, unroll, devices, tile)
+        # Compiled from the paths' shapes while the draw runs (or found compiled ahead).
+        runner, rows_sharding, per_call, table = compile_kernel(family, g, steps=steps, dt=dt, dtype_name=dtype_name,
+                                                                unroll=unroll, devices=devices, tile=tile)
         r = trajectory[mine]
         size = math.ceil(r.size / per_call) * per_call
         pos = np.concatenate([mine, np.full(size - r.size, mine[-1])])  # row positions in the chunk
         parts_m, parts_x = [], []
-        # Compiled from the paths' shapes while the draw runs (or found compiled ahead).
-        compile_kernel(family, g, steps=steps, dt=dt, dtype_name=dtype_name, unroll=unroll, devices=devices,
-                       tile=tile)
         with jax.enable_x64(dtype_name == "float64"):
-            table = _host_table(g.table, dtype_name)
             hold_arr = np.asarray(hold, dtype_name)
             drawn = drawing.result()
             for lo in range(0, size, per_call):
