@@ -75,6 +75,9 @@ def main():
     ap.add_argument("--ratio", action="store_true", help="oracle / relay through run_batch, interleaved rounds")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--baseline", default=None, help="a checkout whose oracle kernel is timed alongside (--ratio)")
+    ap.add_argument("--hold", type=float, default=None,
+                    help="--ratio's rows end HOLD s after their path (the sweeps' default is 1); default: "
+                         "every step run (the oracle ends at each path's end either way)")
     ap.add_argument("--profile", action="store_true", help="the kernel's time by XLA thunk, 2 paths x 600 steps")
     ap.add_argument("--ik-rate", action="store_true",
                     help="the probe (IK + indicators) per cell by kernel size, and the relay per path-step, one process")
@@ -86,7 +89,7 @@ def main():
     if args.step_cost:
         return step_cost()
     if args.ratio:
-        return ratio(args.paths, args.steps, args.dt, args.rounds, args.baseline)
+        return ratio(args.paths, args.steps, args.dt, args.rounds, args.baseline, args.hold)
     if args.profile:
         return profile()
     if args.ik_rate:
@@ -179,11 +182,11 @@ def _sharded_kernel(mod, paths, table, steps, dt, half):
     return (lambda: jax.block_until_ready(compiled(paths, table))), time.perf_counter() - t0
 
 
-def ratio(n: int, steps: int, dt: float, rounds: int, baseline: str | None):
+def ratio(n: int, steps: int, dt: float, rounds: int, baseline: str | None, hold: float | None = None):
     import importlib.util
 
     settings = {"relay": jaxik.Settings(), "oracle": jaxik.Settings(method="oracle")}
-    cases = {k: (lambda st=st: jaxik.run_batch("seed_like", n, st, steps=steps, dt=dt, chunk_size=n))
+    cases = {k: (lambda st=st: jaxik.run_batch("seed_like", n, st, steps=steps, dt=dt, chunk_size=n, hold=hold))
              for k, st in settings.items()}
     compile_s = {}
     if baseline:
@@ -209,7 +212,7 @@ def ratio(n: int, steps: int, dt: float, rounds: int, baseline: str | None):
             times[k].append(time.perf_counter() - t0)
     med = {k: float(np.median(v)) for k, v in times.items()}
     print(json.dumps({
-        "paths": n, "steps": steps, "rounds": rounds, "devices": len(jax.local_devices()),
+        "paths": n, "steps": steps, "hold": hold, "rounds": rounds, "devices": len(jax.local_devices()),
         "median_s": {k: round(v, 3) for k, v in med.items()},
         "best_s": {k: round(min(v), 3) for k, v in times.items()},
         "over_relay": {k: round(v / med["relay"], 1) for k, v in med.items() if k != "relay"},

@@ -41,7 +41,9 @@ cells of the current one, so a round of AHEAD steps computes the probes (the IK 
 indicators of :func:`jaxik.core._program.probe`, as separate scalars) only at the cells
 within AHEAD·m of the alive cells' bounding interval at its start, all AHEAD steps
 together, and each step updates the cells within (t + 1)·m of it; once a path is dead
-no round runs. The probes are probe's formulas in another XLA fusion: their last bits
+no round runs, and in a batch none runs after the round that reaches the path's end (its
+pose no longer changes: the outputs are those of the whole run, docs/method.md; on
+seed_like paths, which end at a third of the default run, the oracle costs ~2.8x less). The probes are probe's formulas in another XLA fusion: their last bits
 differ on some cells, so ``J_star`` agrees with a DP on probe's own numbers to
 a few ulps and every other column exactly (tests/test_oracle.py; benchmarks/README.md,
 "The oracle").
@@ -69,7 +71,7 @@ from jaxik.core._program import Pose, probe
 from jaxik.core._trajectory import Trajectory
 from jaxik.methods._oracle_cells import (AHEAD, ROW_V, ROW_VD, TABLE, _blocking, _drive, _init, _next_round, _Path,
                                         _probe_ahead, _step)
-from jaxik.paths._geometry import Path, pose_at as path_pose
+from jaxik.paths._geometry import Path, at_end as path_at_end, pose_at as path_pose
 
 # Blocking codes: 0 none (feasible), 1 reach, 2..7 the limit of q1..q6, 8 jump, 9 q7 limit.
 BLOCK_NONE, BLOCK_REACH, BLOCK_JUMP, BLOCK_Q7_LIMIT = 0, 1, 8, 9
@@ -116,8 +118,15 @@ def _blocking_code(k, tier, joint):
     return jnp.where(k >= 0, code, BLOCK_NONE).astype(jnp.int32)
 
 
-def _solve(pose_at, steps: int, settings: Settings, dt, dtype, *, half, refine, block, keep=False):
+def _solve(pose_at, steps: int, settings: Settings, dt, dtype, *, half, refine, block, keep=False, at_end=None):
     """Forward DP for one path; ``pose_at(k) -> (Pose, s)``. Returns (summary, V history or None).
+
+    ``at_end(k)`` (batches, without ``keep``): whether the pose at step ``k`` is the path's
+    end pose, the same at every later step (:func:`jaxik.paths.at_end`). Once a round ends
+    there with a cell alive, the rounds end: at a fixed pose a cell stays clean (and within
+    the drives) by not moving, and no cell's value drops below the table's least, so every
+    later step leaves each output as it is (docs/method.md, "The oracle after the path's
+    end"); the path is then alive to the run's last step.
 
     In rounds of AHEAD steps: the round's probes (:func:`_probe_ahead`), then its steps,
     two an iteration (step k reads the table TABLE[(k + 1) % 2] and writes the other), a
@@ -211,6 +220,8 @@ def _solve(pose_at, steps: int, settings: Settings, dt, dtype, *, half, refine, 
             buf, rnd, path, going = jax.lax.cond(rnd.lo <= rnd.hi, steps_of,
                                                  lambda buf, k0, rnd, path: (buf, rnd, path, jnp.asarray(False)),
                                                  buf, k0, rnd, path)
+            if at_end is not None:
+                going = going & ~at_end(jnp.minimum(k0 + S - 1, steps - 1))
             return buf, k0 + S, rnd, path, going
 
         buf, _, rnd, path, _ = jax.lax.while_loop(lambda c: (c[1] < steps) & c[4], round_,
@@ -218,6 +229,16 @@ def _solve(pose_at, steps: int, settings: Settings, dt, dtype, *, half, refine, 
     # The last step's table (the only one read: J* is +inf unless the last step has an alive cell).
     last = TABLE[0] if (steps - 1) % 2 == 0 else TABLE[1]
     V, VD = buf[last + ROW_V], buf[last + ROW_VD]
+    if at_end is not None:
+        # The last step done, if the rounds ended at the path's end, and its table (step k
+        # writes TABLE[k % 2]); each level alive there is alive to the run's end.
+        done = path.last_step
+        even = (done % 2) == 0
+        V = jnp.where(even, buf[TABLE[0] + ROW_V], buf[TABLE[1] + ROW_V])
+        VD = jnp.where(even, buf[TABLE[0] + ROW_VD], buf[TABLE[1] + ROW_VD])
+        settled = lambda k: (k >= 0) & at_end(jnp.maximum(k, 0))  # noqa: E731
+        path = path._replace(last_step=jnp.where(settled(path.last_step), steps - 1, path.last_step),
+                             d_last_step=jnp.where(settled(path.d_last_step), steps - 1, path.d_last_step))
     st = path
     J_star = jnp.min(V)
     feasible = st.last_step == steps - 1
@@ -303,7 +324,8 @@ def oracle_trajectory(traj: Trajectory, settings: Settings, *, half, refine, blo
 
 # ---------------------------------------------------------------- batches
 def oracle_batch(paths: Path, settings: Settings, steps: int, dt, *, half: int, refine: int = 1,
-                 block: int = DEFAULT_BLOCK, batch_size: int | None = None, shared=None) -> OracleSummary:
+                 block: int = DEFAULT_BLOCK, batch_size: int | None = None, shared=None,
+                 to_path_end: bool = True) -> OracleSummary:
     """Oracle summaries of rows i = (path i, setting i), like :func:`jaxik.engine._kernel.pair_metrics`.
 
     ``paths`` and ``settings`` are batched (leading axis B); the pose at step k is
@@ -311,7 +333,10 @@ def oracle_batch(paths: Path, settings: Settings, steps: int, dt, *, half: int, 
     family's rows read its ``shared`` table). ``half`` is static:
     :func:`half_width` of the whole settings table. Rows run one after another
     (``lax.map``; ``batch_size`` rows vmapped together), so each row's pruned band sets
-    its own cost; shard rows over devices outside. No value table is stored.
+    its own cost; shard rows over devices outside. No value table is stored. A row's
+    rounds end at its path's end (:func:`_solve`'s ``at_end``: the outputs are those of
+    the whole run; ``to_path_end=False`` runs every step, for the test that says so,
+    tests/test_oracle_end.py, and for benchmarks).
     """
     dtype = paths.orientation.a0.dtype
     dt = jnp.asarray(dt, dtype)
@@ -324,6 +349,10 @@ def oracle_batch(paths: Path, settings: Settings, steps: int, dt, *, half: int, 
             s, pose = path_pose(path, k, k.astype(dtype) * dt, st.tool_speed, shared)
             return pose, s
 
-        return _solve(pose_at, steps, st, dt, dtype, half=half, refine=refine, block=block)[0]
+        def at_end(k):
+            return path_at_end(path, k, k.astype(dtype) * dt, st.tool_speed, shared)
+
+        return _solve(pose_at, steps, st, dt, dtype, half=half, refine=refine, block=block,
+                      at_end=at_end if to_path_end else None)[0]
 
     return jax.lax.map(one, (paths, settings), batch_size=batch_size)

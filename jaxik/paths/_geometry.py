@@ -12,14 +12,14 @@ from dataclasses import dataclass
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 from jaxik.core._compile import jit_with, path_options
 from jaxik.core._program import Pose
 from jaxik.core._run_keys import check_dt_in_dtype, check_run_value
 from jaxik.core._trajectory import Trajectory
 from jaxik.core._validate import concrete
-from jaxik.paths._table import FilePath, PathTable, end_time as _file_end_time, file_pose
+from jaxik.paths._table import FilePath, PathTable, end_time as _file_end_time, file_at_end, file_pose
 
 
 # ---------------------------------------------------------------- planar lines and arcs
@@ -221,6 +221,18 @@ def pose_at(path: Path, k, t, speed, table: PathTable | None = None) -> tuple[Fl
         return file_pose(path.geometry, table, k)
     s = arc_length_at(path, t, speed)
     return s, evaluate(path, s)
+
+
+def at_end(path: Path, k, t, speed, table: PathTable | None = None) -> Bool[Array, ""]:
+    """Whether :func:`pose_at` (same arguments) is at the path's end at step ``k``: the same
+    pose at ``k`` and at every later step (``v·t >= L``, the clamp of :func:`arc_length_at`;
+    a file row past its last sample, :func:`jaxik.paths._table.file_at_end`). Computed with
+    the expressions of :func:`pose_at`, so it agrees with it to the last bit."""
+    if isinstance(path.geometry, FilePath):
+        if table is None:
+            raise ValueError("a file family's path is evaluated on its table: pass the family's PathTable")
+        return file_at_end(path.geometry, table, k)
+    return speed * t >= path.total_length
 
 
 def end_time(path: Path, speed, table: PathTable | None = None):

@@ -81,6 +81,13 @@ def end_time(g: FilePath, table: PathTable):
     return table.duration[g.file] * g.scale
 
 
+def file_at_end(g: FilePath, table: PathTable, k):
+    """Whether :func:`file_pose` of row ``g`` at step ``k`` reads the file's last sample, as
+    at every later step (its ``u`` clipped to ``n - 1``)."""
+    dtype = table.r.dtype
+    return jnp.asarray(k).astype(dtype) / g.scale >= (table.rows[g.file] - 1).astype(dtype)
+
+
 def _normalize(v):
     return v / jnp.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
 
