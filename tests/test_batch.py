@@ -8,7 +8,10 @@ import pandas as pd
 import pytest
 
 import jaxik
+from jaxik.batch._batch import chunk_columns, group_settings, make_plan, stack_settings
 from jaxik.batch._table import metrics_columns
+from jaxik.core import _registry
+from jaxik.engine._kernel import MethodGroup
 
 STEPS = 400
 DT = 0.02
@@ -160,6 +163,40 @@ def test_a_kernel_compiles_once_for_all_its_chunks():
     assert compiled.count("jit(local)") == 1, compiled
     one = jaxik.run_batch("seed_like", 30, fixed, seed=5, steps=41, dt=DT, dtype="float32", chunk_size=30)
     pd.testing.assert_frame_equal(three, one)
+
+
+# In float32 the fixed base's rows go through the relay's kernel, generator off
+# (Method.batch_as): against its own step's kernel, every column bit for bit, alone in a
+# tile and beside relay rows (which run the J± probes in their tiles). A light case here,
+# more paths of the other families in the heavier layer. In float64 a few rows differ in
+# the last bit (measured: max_qdot_q1 of 3 and contour_rms of 1 in 300 seed_like rows, at
+# most 5.8e-16 relative), so the fixed base keeps its own kernel there.
+@pytest.mark.parametrize("family,n,steps", [
+    ("seed_like", 64, 301),
+    pytest.param("spline", 300, 1501, marks=pytest.mark.e2e),
+    pytest.param("workspace", 300, 1501, marks=pytest.mark.e2e),
+    pytest.param("paper", 8, 1501, marks=pytest.mark.e2e),
+])
+def test_fixed_rows_in_the_relay_kernel_are_the_fixed_steps(family, n, steps):
+    fixed = jaxik.Settings(method="fixed", tool_speed=0.6)
+    relay = jaxik.Settings(tool_speed=0.6)
+    own = chunk_columns(jaxik.paths.family_from_name(family), make_plan(n, 1, n), 0,
+                        [MethodGroup(_registry.get("fixed"), np.arange(1), stack_settings([fixed]))],
+                        seed=2, steps=steps, dt=DT, dtype_name="float32", hold=1.0)
+    assert [g.method.name for g in group_settings([fixed, relay], "float32")] == ["relay"]
+    assert [g.method.name for g in group_settings([fixed, relay], "float64")] == ["fixed", "relay"]
+    for sets, j in (([fixed], 0), ([relay, fixed, relay], 1)):
+        df = jaxik.run_batch(family, n, sets, seed=2, steps=steps, dt=DT, dtype="float32", hold=1.0,
+                             chunk_size=3 * n)
+        rows = df[df.setting == j].reset_index(drop=True)
+        assert (rows.method == "fixed").all()
+        for k, v in own.items():
+            if k not in ("row", "setting"):
+                assert np.array_equal(rows[k].to_numpy(), np.asarray(v), equal_nan=v.dtype.kind == "f"), (k, sets)
+    # Worth something only with the outcomes each family has: seed_like paths end and leave
+    # the fixed base's reach, workspace paths stay in it, the seed's path leaves it.
+    assert set(rows.stop_reason) == {"seed_like": {"none", "unreachable"}, "spline": {"none", "unreachable"},
+                                     "workspace": {"none"}, "paper": {"unreachable"}}[family]
 
 
 def test_float32_engine_agrees_with_float64(batch64):

@@ -49,16 +49,27 @@ def stack_settings(settings: Settings | Sequence[Settings]) -> Settings:
     return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *settings)
 
 
-def group_settings(settings: Settings | Sequence[Settings]) -> list[MethodGroup]:
-    """Split settings by method and static parameters (one compiled kernel each)."""
+def _kernel_setting(s: Settings, dtype_name: str | None) -> Settings:
+    """The setting a kernel computes a row of ``s`` with in ``dtype_name``: its own, or for
+    a method with ``batch_as`` there (the fixed base in float32) the other method's
+    (:class:`jaxik.core._registry.Method`)."""
+    to = _registry.get(s.method).batch_as
+    return to[1](s) if to is not None and dtype_name in to[2] else s
+
+
+def group_settings(settings: Settings | Sequence[Settings], dtype_name: str | None = None) -> list[MethodGroup]:
+    """Split settings by the method whose kernel computes them in ``dtype_name`` and its
+    static parameters (one compiled kernel each; the fixed base's float32 rows go through
+    the relay's; None: every method's own, for counting)."""
     if isinstance(settings, Settings):
-        st = stack_settings(settings)
+        st = _kernel_setting(stack_settings(settings), dtype_name)
         return [MethodGroup(_registry.get(st.method), np.arange(n_settings(st)), st)]
     settings = list(settings)
     stack_settings(settings[:1])  # the checks of one setting
     for i, s in enumerate(settings):
         if not isinstance(s, Settings):
             raise ValueError(f"settings[{i}] must be a jaxik.Settings, got {type(s).__name__}")
+    settings = [_kernel_setting(s, dtype_name) for s in settings]
     # One group per method and per value of its static parameters (pytree metadata, e.g. the
     # oracle's grid refinement, the preview's window): each value is its own compiled kernel.
     def key(s):
@@ -184,7 +195,7 @@ def chunk_columns(family, plan: BatchPlan, chunk: int, groups: list[MethodGroup]
     """Compute one chunk of a plan (:func:`jaxik.engine._kernel.run_chunk`); returns its
     columns (ids, setting index, metrics, the methods' extra columns)."""
     if isinstance(groups, Settings):
-        groups = group_settings(groups)
+        groups = group_settings(groups, dtype_name)
     rows = plan.rows(chunk)
     trajectory, setting = plan.trajectory(rows), plan.setting(rows)
     done = run_chunk(family, trajectory, setting, groups, seed=seed, steps=steps, dt=dt, dtype_name=dtype_name,
@@ -293,7 +304,7 @@ def iter_batch(
     if devices is None:
         use_host_devices()
     settings = Settings() if settings is None else settings
-    groups = group_settings(settings)
+    groups = group_settings(settings, dtype_name)
     plan = make_plan(int(n_paths), _total_settings(groups), int(chunk_size), counts)
     scols = _settings_frame(settings)
     todo = range(plan.n_chunks) if chunks is None else chunks

@@ -60,6 +60,15 @@ A :class:`Method` is one registry entry. The contract:
   XLA CPU otherwise evaluates the path again, scalar ``sin``/``cos`` calls included, in
   each kernel that reads the pose (the gradient resolver: 25 against 9 calls per row and
   step; a relay step shares its pose already, as the operand of its J± ``cond``).
+- ``batch_as`` (optional, a step's): ``(name, as_settings, dtypes)``: in the float dtypes
+  ``dtypes`` the batch engine computes this method's rows in the kernel of the registered
+  step ``name``, each with its setting mapped by ``as_settings(settings) -> Settings`` of
+  that method (single or stacked), so a sweep with both compiles one kernel for the two.
+  Only in the dtypes where those rows are this method's own kernel's to the last bit, as a
+  test must keep checking (``jaxik.simulate`` still runs this method's own step): the
+  fixed base is the relay with its generator off (``gen.enabled = False``) in float32; in
+  float64 a few rows differ in the last bit, and it keeps its own kernel there
+  (tests/test_batch.py).
 - ``legacy_fusion`` (a step's): the dtypes in which its programs compile with XLA CPU's
   legacy fusion emitters on CPU (:func:`jaxik.core._compile.kernel_compiler_options`;
   they compile a step about twice as fast). Default float32 only, where every step's rows
@@ -70,8 +79,8 @@ A :class:`Method` is one registry entry. The contract:
   tests/test_gradient.py, but the jax.jvp tangent it replaced was wrong there).
 
 The method is static per group: ``Settings.method`` is pytree metadata, so the batch
-engine compiles one kernel per method and runs each chunk's rows of a method through
-that kernel only; a fixed-base row never computes the relay's probes. This module
+engine compiles one kernel per method (a ``batch_as`` method's rows go through the other
+method's) and runs each chunk's rows of a method through that kernel only. This module
 knows no method: each lives in its own module of :mod:`jaxik.methods`, whose
 ``__init__`` registers the shipped ones in one place, and the engine is handed the
 :class:`Method` object (it never looks a name up). Adding a method = one module defining
@@ -132,6 +141,7 @@ class Method:
     lookahead: Callable[[Any, Any], Any] | None = None
     legacy_fusion: tuple[str, ...] = ("float32",)
     shared_pose: bool = False
+    batch_as: tuple[str, Callable[[Any], Any], tuple[str, ...]] | None = None
     # A generic solver's numbers per cell: its value and the 6 joints, old and new, plus temporaries.
     grid_numbers: int = 16
 
@@ -147,6 +157,8 @@ class Method:
             raise ValueError(f"method {self.name!r}: a look-ahead is a per-sample step's, without stages")
         if not set(self.legacy_fusion) <= set(FLOAT_DTYPES):
             raise ValueError(f"method {self.name!r}: legacy_fusion {self.legacy_fusion!r} must be some of {FLOAT_DTYPES}")
+        if self.batch_as is not None and (not step or not set(self.batch_as[2]) <= set(FLOAT_DTYPES)):
+            raise ValueError(f"method {self.name!r}: batch_as is a per-sample step's, in some of {FLOAT_DTYPES}")
         if self.solve is not None and (self.update is None) != (self.replay_init is None):
             raise ValueError(f"method {self.name!r}: a solver's replay step needs both update and replay_init")
 

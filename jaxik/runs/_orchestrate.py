@@ -148,7 +148,7 @@ def prepare_folder(out: FsPath, sweep: Sweep, mode: str) -> list[int]:
 def compute(out: FsPath, sweep: Sweep, todo: list[Task], progress=None) -> dict:
     """Compute the tasks not yet on disk, writing one part file per chunk as it finishes."""
     built = sweep.build_settings()
-    groups = group_settings(built)
+    groups = group_settings(built, sweep.dtype)
     plan = sweep_plan(sweep)
     sframe = settings_frame(built)
     labels = np.array([s.get("label", "") for s in sweep.settings], dtype=object)
