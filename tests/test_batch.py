@@ -145,7 +145,8 @@ def test_a_chunk_alone_gives_the_same_rows(batch64):
 def test_a_kernel_compiles_once_for_all_its_chunks():
     """The chunks' kernels are compiled ahead, beside the first chunk (compile_ahead), and a
     chunk that needs a kernel being compiled waits for it instead of compiling it again:
-    one compile of the fixed base's kernel for three chunks, and the rows of one chunk."""
+    one compile of the fixed base's kernel (the relay's, generator off: float32) for three
+    chunks, and the rows of one chunk."""
     from jax._src.dispatch import BACKEND_COMPILE_EVENT
 
     compiled, listening = [], [True]

@@ -210,9 +210,10 @@ def test_bad_options_exit_2_in_one_line_naming_the_flag(main, tmp_path, capsys, 
 def test_a_run_compiles_each_program_once(tmp_path, cache):
     """The programs a run compiles, from JAX's own log ("Compiling jit(NAME)" is logged for
     every compile, persistent-cache hits included): the paths' draw program and one kernel
-    per method while computing, then each method's simulate once for the seed's scenario
-    and every replay, and nothing per row (191 compiles once, 102 of them eager slices and
-    conversions; benchmarks/README.md, "The main job end to end")."""
+    per method while computing (this float32 sweep's fixed base and relay share one: the
+    fixed base's ``Method.batch_as``), then each method's simulate once for the seed's
+    scenario and every replay, and nothing per row (191 compiles once, 102 of them eager
+    slices and conversions; benchmarks/README.md, "The main job end to end")."""
     import collections
     import re
 
@@ -230,7 +231,7 @@ def test_a_run_compiles_each_program_once(tmp_path, cache):
         if m:
             phases[i > cut][m.group(1)] += 1
     compute, outputs = phases
-    assert compute["draw"] == 1 and compute["local"] == 2 and sum(compute.values()) <= 4, compute
+    assert compute["draw"] == 1 and compute["local"] == 1 and sum(compute.values()) <= 3, compute
     # The seed's scenario shares the replays' two programs when its length falls in the
     # same bucket as the sweep's steps (jaxik.engine._simulate.simulate_length; the default
     # sweep's 3001); this sweep's 300 steps of 0.02 s are much shorter than the scenario,

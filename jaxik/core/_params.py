@@ -107,7 +107,8 @@ class MetricParams:
 class Settings:
     """One full setting of a run: everything that may vary per row of a sweep.
 
-    ``method`` (static: one compiled kernel per method, :mod:`jaxik.methods`) names the
+    ``method`` (static: one compiled kernel per method, the fixed base's float32 rows in the
+    relay's, :mod:`jaxik.methods`) names the
     resolver of q7; ``params`` holds that method's own parameter dataclass (``None``
     for ``fixed`` and ``relay``, which read ``gen``). ``method=None`` resolves to
     ``"fixed"`` when ``gen.enabled`` is concretely all False, else ``"relay"`` (the
