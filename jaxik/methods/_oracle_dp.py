@@ -43,7 +43,8 @@ within AHEAD·m of the alive cells' bounding interval at its start, all AHEAD st
 together, and each step updates the cells within (t + 1)·m of it; once a path is dead
 no round runs, and in a batch none runs after the round that reaches the path's end (its
 pose no longer changes: the outputs are those of the whole run, docs/method.md; on
-seed_like paths, which end at a third of the default run, the oracle costs ~2.8x less). The probes are probe's formulas in another XLA fusion: their last bits
+seed_like paths, which end at a third of the default run, the oracle costs ~3x less). The
+probes are probe's formulas in another XLA fusion: their last bits
 differ on some cells, so ``J_star`` agrees with a DP on probe's own numbers to
 a few ulps and every other column exactly (tests/test_oracle.py; benchmarks/README.md,
 "The oracle").
