@@ -168,36 +168,39 @@ def test_a_kernel_compiles_once_for_all_its_chunks():
 
 # In float32 the fixed base's rows go through the relay's kernel, generator off
 # (Method.batch_as): against its own step's kernel, every column bit for bit, alone in a
-# tile and beside relay rows (which run the J± probes in their tiles). A light case here,
-# more paths of the other families in the heavier layer. In float64 a few rows differ in
-# the last bit (measured: max_qdot_q1 of 3 and contour_rms of 1 in 300 seed_like rows, at
-# most 5.8e-16 relative), so the fixed base keeps its own kernel there.
-@pytest.mark.parametrize("family,n,steps", [
-    ("seed_like", 64, 301),
-    pytest.param("spline", 300, 1501, marks=pytest.mark.e2e),
-    pytest.param("workspace", 300, 1501, marks=pytest.mark.e2e),
-    pytest.param("paper", 8, 1501, marks=pytest.mark.e2e),
+# tile and beside relay rows (which run the J± probes in their tiles). Here on the shapes of
+# the test above (its kernel: one compile fewer), a fast tool so that 41 steps see paths
+# end and leave the fixed base's reach; more paths of the other families in the heavier
+# layer. In float64 a few rows differ in the last bit (measured: max_qdot_q1 of 3 and
+# contour_rms of 1 in 300 seed_like rows, at most 5.8e-16 relative), so the fixed base
+# keeps its own kernel there.
+@pytest.mark.parametrize("family,n,steps,speed", [
+    ("seed_like", 30, 41, 1.0),
+    pytest.param("spline", 300, 1501, 0.6, marks=pytest.mark.e2e),
+    pytest.param("workspace", 300, 1501, 0.6, marks=pytest.mark.e2e),
+    pytest.param("paper", 8, 1501, 0.6, marks=pytest.mark.e2e),
 ])
-def test_fixed_rows_in_the_relay_kernel_are_the_fixed_steps(family, n, steps):
-    fixed = jaxik.Settings(method="fixed", tool_speed=0.6)
-    relay = jaxik.Settings(tool_speed=0.6)
+def test_fixed_rows_in_the_relay_kernel_are_the_fixed_steps(family, n, steps, speed):
+    fixed = jaxik.Settings(method="fixed", tool_speed=speed)
+    relay = jaxik.Settings(tool_speed=speed)
+    seed = 5
     own = chunk_columns(jaxik.paths.family_from_name(family), make_plan(n, 1, n), 0,
                         [MethodGroup(_registry.get("fixed"), np.arange(1), stack_settings([fixed]))],
-                        seed=2, steps=steps, dt=DT, dtype_name="float32", hold=1.0)
+                        seed=seed, steps=steps, dt=DT, dtype_name="float32", hold=1.0)
     assert [g.method.name for g in group_settings([fixed, relay], "float32")] == ["relay"]
     assert [g.method.name for g in group_settings([fixed, relay], "float64")] == ["fixed", "relay"]
     for sets, j in (([fixed], 0), ([relay, fixed, relay], 1)):
-        df = jaxik.run_batch(family, n, sets, seed=2, steps=steps, dt=DT, dtype="float32", hold=1.0,
+        df = jaxik.run_batch(family, n, sets, seed=seed, steps=steps, dt=DT, dtype="float32", hold=1.0,
                              chunk_size=3 * n)
         rows = df[df.setting == j].reset_index(drop=True)
         assert (rows.method == "fixed").all()
         for k, v in own.items():
             if k not in ("row", "setting"):
                 assert np.array_equal(rows[k].to_numpy(), np.asarray(v), equal_nan=v.dtype.kind == "f"), (k, sets)
-    # Worth something only with the outcomes each family has: seed_like paths end and leave
-    # the fixed base's reach, workspace paths stay in it, the seed's path leaves it.
-    assert set(rows.stop_reason) == {"seed_like": {"none", "unreachable"}, "spline": {"none", "unreachable"},
-                                     "workspace": {"none"}, "paper": {"unreachable"}}[family]
+        # Worth something only with the outcomes each family has: seed_like paths end and
+        # leave the fixed base's reach, workspace paths stay in it, the seed's path leaves it.
+        assert set(rows.stop_reason) == {"seed_like": {"none", "unreachable"}, "spline": {"none", "unreachable"},
+                                         "workspace": {"none"}, "paper": {"unreachable"}}[family]
 
 
 def test_float32_engine_agrees_with_float64(batch64):
