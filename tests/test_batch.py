@@ -168,19 +168,20 @@ def test_a_kernel_compiles_once_for_all_its_chunks():
 
 # In float32 the fixed base's rows go through the relay's kernel, generator off
 # (Method.batch_as): against its own step's kernel, every column bit for bit, alone in a
-# tile and beside relay rows (which run the J± probes in their tiles). Here on the shapes of
-# the test above (its kernel: one compile fewer), a fast tool so that 41 steps see paths
-# end and leave the fixed base's reach; more paths of the other families in the heavier
-# layer. In float64 a few rows differ in the last bit (measured: max_qdot_q1 of 3 and
+# tile and (the heavier layer) beside relay rows, which run the J± probes in their tiles.
+# Here alone, on the shapes of the test above (its kernel: one compile fewer), a fast tool
+# so that 41 steps see paths leave the fixed base's reach; beside relay rows and on more
+# paths of the other families in the heavier layer. In float64 a few rows differ in the last bit (measured: max_qdot_q1 of 3 and
 # contour_rms of 1 in 300 seed_like rows, at most 5.8e-16 relative), so the fixed base
 # keeps its own kernel there.
-@pytest.mark.parametrize("family,n,steps,speed", [
-    ("seed_like", 30, 41, 1.0),
-    pytest.param("spline", 300, 1501, 0.6, marks=pytest.mark.e2e),
-    pytest.param("workspace", 300, 1501, 0.6, marks=pytest.mark.e2e),
-    pytest.param("paper", 8, 1501, 0.6, marks=pytest.mark.e2e),
+@pytest.mark.parametrize("family,n,steps,speed,beside", [
+    ("seed_like", 30, 41, 1.0, False),
+    pytest.param("seed_like", 30, 41, 1.0, True, marks=pytest.mark.e2e),
+    pytest.param("spline", 300, 1501, 0.6, True, marks=pytest.mark.e2e),
+    pytest.param("workspace", 300, 1501, 0.6, True, marks=pytest.mark.e2e),
+    pytest.param("paper", 8, 1501, 0.6, True, marks=pytest.mark.e2e),
 ])
-def test_fixed_rows_in_the_relay_kernel_are_the_fixed_steps(family, n, steps, speed):
+def test_fixed_rows_in_the_relay_kernel_are_the_fixed_steps(family, n, steps, speed, beside):
     fixed = jaxik.Settings(method="fixed", tool_speed=speed)
     relay = jaxik.Settings(tool_speed=speed)
     seed = 5
@@ -189,7 +190,7 @@ def test_fixed_rows_in_the_relay_kernel_are_the_fixed_steps(family, n, steps, sp
                         seed=seed, steps=steps, dt=DT, dtype_name="float32", hold=1.0)
     assert [g.method.name for g in group_settings([fixed, relay], "float32")] == ["relay"]
     assert [g.method.name for g in group_settings([fixed, relay], "float64")] == ["fixed", "relay"]
-    for sets, j in (([fixed], 0), ([relay, fixed, relay], 1)):
+    for sets, j in (([fixed], 0), ([relay, fixed, relay], 1))[: 1 + beside]:
         df = jaxik.run_batch(family, n, sets, seed=seed, steps=steps, dt=DT, dtype="float32", hold=1.0,
                              chunk_size=3 * n)
         rows = df[df.setting == j].reset_index(drop=True)
