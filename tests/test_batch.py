@@ -204,6 +204,8 @@ def test_fixed_rows_in_the_relay_kernel_are_the_fixed_steps(family, n, steps, sp
                                          "workspace": {"none"}, "paper": {"unreachable"}}[family]
 
 
+# Its own float32 kernels of this shape (~7 s cold): the heavier layer.
+@pytest.mark.e2e
 def test_float32_engine_agrees_with_float64(batch64):
     sets, frame = batch64
     a = jaxik.run_batch(FAMILIES[0], 9, sets, seed=3, steps=STEPS, dt=DT, chunk_size=CHUNK, dtype="float32")

@@ -62,6 +62,9 @@ def _hand_and_jvp(r, a, b, q7):
     return jax.vmap(one)(r, a, b, q7)
 
 
+# jax.jvp of the IK compiles slowly (~12 s of the README's layer, cold): the heavier layer.
+# The README's layer checks the same slope against central differences (below).
+@pytest.mark.e2e
 @settings(max_examples=8, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), x64=st.booleans())
 def test_hand_slope_equals_jvp(seed, x64):
