@@ -77,16 +77,16 @@ SETTINGS = [Settings(), Settings(drive=DriveParams(omega_max=(0.25,) * 6)), Sett
 
 # Two compiles of the oracle's kernel per dtype (~4 s of CPU each): the end-to-end layer.
 @pytest.mark.e2e
-@pytest.mark.parametrize("dtype", ["float32", "float64"])
-def test_ending_at_the_path_end_changes_no_output(dtype):
+@pytest.mark.parametrize("dtype,refine", [("float32", 1), ("float64", 1), ("float32", 2)])
+def test_ending_at_the_path_end_changes_no_output(dtype, refine):
     n = 4
     with jax.enable_x64(dtype == "float64"):
         paths = jaxik.sample_family("seed_like", 0, np.arange(n), dtype)
         paths = jax.tree.map(lambda x: np.concatenate([x] * len(SETTINGS)), paths)
         table = jaxik.stack_settings([s for s in SETTINGS for _ in range(n)])
-        half = _oracle_dp.half_width(np.asarray(table.gen.q7_dot), np.asarray(table.arm.q7_max), DT, 1)
-        run = jax.jit(lambda p, s, early: _oracle_dp.oracle_batch(p, s, STEPS, DT, half=half, to_path_end=early),
-                      static_argnums=2)
+        half = _oracle_dp.half_width(np.asarray(table.gen.q7_dot), np.asarray(table.arm.q7_max), DT, refine)
+        run = jax.jit(lambda p, s, early: _oracle_dp.oracle_batch(p, s, STEPS, DT, half=half, refine=refine,
+                                                                  to_path_end=early), static_argnums=2)
         early, full = (jax.tree.map(np.asarray, run(paths, table, e)) for e in (True, False))
     for name in early._fields:
         if name != "cells_evaluated":
