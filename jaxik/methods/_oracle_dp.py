@@ -228,13 +228,13 @@ def _solve(pose_at, steps: int, settings: Settings, dt, dtype, *, half, refine, 
         buf, _, rnd, path, _ = jax.lax.while_loop(lambda c: (c[1] < steps) & c[4], round_,
                                                   (buf, i32(0), rnd, path, jnp.asarray(True)))
     # The last step's table (the only one read: J* is +inf unless the last step has an alive cell).
-    last = TABLE[0] if (steps - 1) % 2 == 0 else TABLE[1]
-    V, VD = buf[last + ROW_V], buf[last + ROW_VD]
-    if at_end is not None:
-        # The last step done, if the rounds ended at the path's end, and its table (step k
-        # writes TABLE[k % 2]); each level alive there is alive to the run's end.
-        done = path.last_step
-        even = (done % 2) == 0
+    if at_end is None:
+        last = TABLE[0] if (steps - 1) % 2 == 0 else TABLE[1]
+        V, VD = buf[last + ROW_V], buf[last + ROW_VD]
+    else:
+        # The last step done (the run's, or the round's that reached the path's end) and its
+        # table (step k writes TABLE[k % 2]); each level alive there is alive to the run's end.
+        even = (path.last_step % 2) == 0
         V = jnp.where(even, buf[TABLE[0] + ROW_V], buf[TABLE[1] + ROW_V])
         VD = jnp.where(even, buf[TABLE[0] + ROW_VD], buf[TABLE[1] + ROW_VD])
         settled = lambda k: (k >= 0) & at_end(jnp.maximum(k, 0))  # noqa: E731
