@@ -241,6 +241,17 @@ def traj():
     return jaxik.Trajectory(t=t, r=r, a=a, b=b)
 
 
+def test_a_batch_iterates_its_rows_and_a_single_trajectory_refuses():
+    # JAX clamps an index past an array's end, so iterating by __getitem__ never stopped.
+    t, r, a, b = arrays()
+    tb = jaxik.Trajectory(t=np.stack([t, t + 1]), r=np.stack([r, r]), a=np.stack([a, a]), b=np.stack([b, b]))
+    rows = list(tb)
+    assert len(rows) == 2 and [float(x.t[0]) for x in rows] == [float(t[0]), float(t[0]) + 1]
+    assert np.array_equal(rows[1].r, tb[1].r)
+    with pytest.raises(TypeError, match="not iterable"):
+        iter(tb[0])
+
+
 def test_simulate_rejects_a_batched_trajectory():
     t, r, a, b = arrays()
     tb = jaxik.Trajectory(t=np.stack([t, t]), r=np.stack([r, r]), a=np.stack([a, a]), b=np.stack([b, b]))

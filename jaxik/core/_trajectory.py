@@ -95,3 +95,11 @@ class Trajectory:
         """Select batch rows: ``traj[i]`` is the i-th trajectory of a batch."""
         pick = lambda x: None if x is None else x[idx]  # noqa: E731
         return Trajectory(t=pick(self.t), r=pick(self.r), a=pick(self.a), b=pick(self.b), s=pick(self.s))
+
+    def __iter__(self):
+        """The trajectories of a batch, in order (``for tr in jaxik.sample_paths(...)``).
+        Without it Python iterated ``traj[0], traj[1], ...`` for ever: a JAX array clamps an
+        index past its end instead of raising IndexError."""
+        if jnp.ndim(self.t) < 2:
+            raise TypeError("a single Trajectory is not iterable; the rows of a batch are traj[i]")
+        return (self[i] for i in range(jnp.shape(self.t)[0]))
