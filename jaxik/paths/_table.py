@@ -81,11 +81,18 @@ def end_time(g: FilePath, table: PathTable):
     return table.duration[g.file] * g.scale
 
 
+def _position(g: FilePath, table: PathTable, k):
+    """Row ``g``'s position ``u`` among its file's samples at step ``k``, before the clip,
+    and the index of the last sample: what :func:`file_pose` and :func:`file_at_end` read."""
+    dtype = table.r.dtype
+    return jnp.asarray(k).astype(dtype) / g.scale, (table.rows[g.file] - 1).astype(dtype)
+
+
 def file_at_end(g: FilePath, table: PathTable, k):
     """Whether :func:`file_pose` of row ``g`` at step ``k`` reads the file's last sample, as
     at every later step (its ``u`` clipped to ``n - 1``)."""
-    dtype = table.r.dtype
-    return jnp.asarray(k).astype(dtype) / g.scale >= (table.rows[g.file] - 1).astype(dtype)
+    u, last = _position(g, table, k)
+    return u >= last
 
 
 def _normalize(v):
@@ -104,7 +111,8 @@ def file_pose(g: FilePath, table: PathTable, k) -> tuple[Float[Array, ""], Pose]
     nothing, so a row with the defaults is the file's path exactly."""
     dtype = table.r.dtype
     n = table.rows[g.file]
-    u = jnp.clip(jnp.asarray(k).astype(dtype) / g.scale, 0, (n - 1).astype(dtype))
+    u, last = _position(g, table, k)
+    u = jnp.clip(u, 0, last)
     i = jnp.floor(u).astype(jnp.int32)
     i1 = jnp.minimum(i + 1, n - 1)
     f = u - i.astype(dtype)
