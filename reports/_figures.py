@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from matplotlib import image as mpl_image
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -33,11 +34,17 @@ class FigureOut:
 
 
 def _png(fig: Figure) -> bytes:
-    FigureCanvasAgg(fig)
+    """The figure as PNG, byte for byte what ``fig.savefig(format="png", dpi=DPI)`` writes
+    (tests/test_reports.py), drawn once: savefig lays a figure out in a first draw that
+    renders nothing, then draws it again, layout included, to render it (~20 % of the
+    report's figure time, benchmarks/README.md)."""
+    fig.set_dpi(DPI)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
     buf = io.BytesIO()
     # Every figure has a constrained layout, which fits it already: bbox_inches="tight"
-    # drew each figure a second time (~15 % of the report's figure time).
-    fig.savefig(buf, format="png", dpi=DPI)
+    # drew each figure once more (~15 % of the report's figure time).
+    mpl_image.imsave(buf, canvas.buffer_rgba(), format="png", origin="upper", dpi=fig.dpi)
     return buf.getvalue()
 
 

@@ -305,6 +305,34 @@ def test_several_families_and_no_grid(runs, tmp_path):
     check_table(out["md"].read_text(), runs)
 
 
+def test_a_figure_drawn_once_is_savefigs_png_byte_for_byte(runs, paper_runs, monkeypatch):
+    """reports._figures._png lays out and renders a figure in one draw, where savefig draws
+    it twice (a layout pass that renders nothing, then the render): the same bytes, for
+    figures with a constrained layout, colour bars, legends and shared axes."""
+    import io
+
+    from reports import _figures
+
+    summ = _analysis.summary_table(runs, None)
+
+    def figures():
+        heat, _ = _figures.heatmaps(summ)
+        return [*heat, *_figures.distributions(runs),
+                _figures.paper_figure("paper_relay", "the seed's scenario", paper_runs[1])]
+
+    once = [f.png for f in figures()]
+
+    def savefig(fig):
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=_figures.DPI)
+        return buf.getvalue()
+
+    monkeypatch.setattr(_figures, "_png", savefig)
+    saved = [f.png for f in figures()]
+    assert len(once) == 3 and all(p[:8] == b"\x89PNG\r\n\x1a\n" for p in once)
+    assert once == saved
+
+
 def test_newcombe_matches_the_published_example():
     # Newcombe (1998), Stat. Med. 17:873, table II, example (a): 56/70 − 48/80, method 10.
     d, lo, hi = _analysis.newcombe(56, 70, 48, 80)
