@@ -204,6 +204,32 @@ def test_fixed_rows_in_the_relay_kernel_are_the_fixed_steps(family, n, steps, sp
                                          "workspace": {"none"}, "paper": {"unreachable"}}[family]
 
 
+# simulate's side of Method.batch_as: the fixed base's float32 replays run on the relay's
+# program (generator off) and must be the fixed step's own, every history and metric, J±
+# NaN as that step leaves them. Measured before it landed: 84 runs of seed_like, spline and
+# workspace paths under three fixed settings, both cut lengths, and the seed's path at two
+# speeds: identical. Here seed_like; the other families in the heavier layer.
+@pytest.mark.parametrize("family", ["seed_like", pytest.param("spline", marks=pytest.mark.e2e),
+                                    pytest.param("workspace", marks=pytest.mark.e2e)])
+def test_fixed_replays_on_the_relay_program_are_the_fixed_steps(family, monkeypatch):
+    import dataclasses
+
+    fixed = jaxik.Settings(method="fixed")
+    paths = jaxik.sample_paths(family, 5, np.arange(8), 500, 0.01, dtype="float32")
+    mapped = [jaxik.simulate(paths[i], fixed, steps=300 + 20 * i) for i in range(8)]
+    monkeypatch.setitem(_registry._REGISTRY, "fixed", dataclasses.replace(_registry.get("fixed"), batch_as=None))
+    own = [jaxik.simulate(paths[i], fixed, steps=300 + 20 * i) for i in range(8)]
+    for a, b in zip(own, mapped):
+        for f in a._fields:
+            x, y = getattr(a, f), getattr(b, f)
+            pairs = zip(x, y) if f == "metrics" else [(x, y)]
+            assert all(np.array_equal(np.asarray(u), np.asarray(v), equal_nan=True) for u, v in pairs), f
+        assert np.isnan(np.asarray(b.J_plus)).all() and np.isnan(np.asarray(b.J_minus)).all()
+    # Paths that end and paths that leave the fixed base's reach (workspace paths stay in it).
+    stops = {jaxik.STOP_REASONS[int(r.metrics.stop_reason)] for r in own}
+    assert stops == ({"none"} if family == "workspace" else {"none", "unreachable"}), stops
+
+
 # Its own float32 kernels of this shape (~7 s cold): the heavier layer.
 @pytest.mark.e2e
 def test_float32_engine_agrees_with_float64(batch64):

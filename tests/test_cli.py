@@ -211,9 +211,10 @@ def test_a_run_compiles_each_program_once(tmp_path, cache):
     """The programs a run compiles, from JAX's own log ("Compiling jit(NAME)" is logged for
     every compile, persistent-cache hits included): the paths' draw program and one kernel
     per method while computing (this float32 sweep's fixed base and relay share one: the
-    fixed base's ``Method.batch_as``), then each method's simulate once for the seed's
-    scenario and every replay, and nothing per row (191 compiles once, 102 of them eager
-    slices and conversions; benchmarks/README.md, "The main job end to end")."""
+    fixed base's ``Method.batch_as``), then one simulate for the seed's scenario and every
+    replay (the fixed base's replays run on the relay's, by the same mapping), and nothing
+    per row (191 compiles once, 102 of them eager slices and conversions;
+    benchmarks/README.md, "The main job end to end")."""
     import collections
     import re
 
@@ -232,15 +233,15 @@ def test_a_run_compiles_each_program_once(tmp_path, cache):
             phases[i > cut][m.group(1)] += 1
     compute, outputs = phases
     assert compute["draw"] == 1 and compute["local"] == 1 and sum(compute.values()) <= 3, compute
-    # The seed's scenario shares the replays' two programs when its length falls in the
-    # same bucket as the sweep's steps (jaxik.engine._simulate.simulate_length; the default
+    # The seed's scenario shares the replays' program when its length falls in the same
+    # bucket as the sweep's steps (jaxik.engine._simulate.simulate_length; the default
     # sweep's 3001); this sweep's 300 steps of 0.02 s are much shorter than the scenario,
-    # which then runs in its own bucket: two more. The report's paths
+    # which then runs in its own bucket: one more. The report's paths
     # (float32, like this sweep) reuse the draw program.
     from jaxik.engine._simulate import simulate_length
     from jaxik.paths._paper import paper_steps
 
     fits = simulate_length(paper_steps(0.02, 0.3)) == simulate_length(300)
-    assert outputs["_simulate"] == (2 if fits else 4), outputs
+    assert outputs["_simulate"] == (1 if fits else 2), outputs
     assert outputs["draw"] == 0 and outputs["local"] == 0, outputs
     assert outputs["dynamic_slice"] <= 1 and outputs["stage"] <= 2 and sum(outputs.values()) <= 24, outputs

@@ -60,15 +60,17 @@ A :class:`Method` is one registry entry. The contract:
   XLA CPU otherwise evaluates the path again, scalar ``sin``/``cos`` calls included, in
   each kernel that reads the pose (the gradient resolver: 25 against 9 calls per row and
   step; a relay step shares its pose already, as the operand of its J± ``cond``).
-- ``batch_as`` (optional, a step's): ``(name, as_settings, dtypes)``: in the float dtypes
-  ``dtypes`` the batch engine computes this method's rows in the kernel of the registered
-  step ``name``, each with its setting mapped by ``as_settings(settings) -> Settings`` of
-  that method (single or stacked), so a sweep with both compiles one kernel for the two.
-  Only in the dtypes where those rows are this method's own kernel's to the last bit, as a
-  test must keep checking (``jaxik.simulate`` still runs this method's own step): the
-  fixed base is the relay with its generator off (``gen.enabled = False``) in float32; in
-  float64 a few rows differ in the last bit, and it keeps its own kernel there
-  (tests/test_batch.py).
+- ``batch_as`` (optional, a step's): ``(name, as_settings, dtypes, unset)``: in the float
+  dtypes ``dtypes`` the batch engine computes this method's rows in the kernel of the
+  registered step ``name``, each with its setting mapped by ``as_settings(settings) ->
+  Settings`` of that method (single or stacked), so a sweep with both compiles one kernel
+  for the two; ``jaxik.simulate`` runs its replays the same way, on the other method's
+  program, with the :class:`jaxik.core._program.GeneratorOutput` fields ``unset`` (the
+  ones this method never computes) NaN in the histories. Only in the dtypes where those
+  rows and histories are this method's own step's to the last bit, as a test must keep
+  checking: the fixed base is the relay with its generator off (``gen.enabled = False``)
+  in float32, its J± unset; in float64 a few rows differ in the last bit, and it keeps
+  its own step there (tests/test_batch.py).
 - ``legacy_fusion`` (a step's): the dtypes in which its programs compile with XLA CPU's
   legacy fusion emitters on CPU (:func:`jaxik.core._compile.kernel_compiler_options`;
   they compile a step about twice as fast). Default float32 only, where every step's rows
@@ -141,7 +143,7 @@ class Method:
     lookahead: Callable[[Any, Any], Any] | None = None
     legacy_fusion: tuple[str, ...] = ("float32",)
     shared_pose: bool = False
-    batch_as: tuple[str, Callable[[Any], Any], tuple[str, ...]] | None = None
+    batch_as: tuple[str, Callable[[Any], Any], tuple[str, ...], tuple[str, ...]] | None = None
     # A generic solver's numbers per cell: its value and the 6 joints, old and new, plus temporaries.
     grid_numbers: int = 16
 
@@ -157,8 +159,10 @@ class Method:
             raise ValueError(f"method {self.name!r}: a look-ahead is a per-sample step's, without stages")
         if not set(self.legacy_fusion) <= set(FLOAT_DTYPES):
             raise ValueError(f"method {self.name!r}: legacy_fusion {self.legacy_fusion!r} must be some of {FLOAT_DTYPES}")
-        if self.batch_as is not None and (not step or not set(self.batch_as[2]) <= set(FLOAT_DTYPES)):
-            raise ValueError(f"method {self.name!r}: batch_as is a per-sample step's, in some of {FLOAT_DTYPES}")
+        if self.batch_as is not None and (not step or len(self.batch_as) != 4
+                                          or not set(self.batch_as[2]) <= set(FLOAT_DTYPES)):
+            raise ValueError(f"method {self.name!r}: batch_as is a per-sample step's (name, as_settings, dtypes, "
+                             f"unset), in some of {FLOAT_DTYPES}")
         if self.solve is not None and (self.update is None) != (self.replay_init is None):
             raise ValueError(f"method {self.name!r}: a solver's replay step needs both update and replay_init")
 

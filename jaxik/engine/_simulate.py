@@ -234,8 +234,18 @@ def simulate(
         traj = Trajectory(**{f: None if f not in host else jax.device_put(
             np.concatenate([host[f], more[f] if f in more else np.repeat(host[f][-1:], pad, axis=0)]))
             for f in fields})
+    as_other = method.batch_as is not None and jnp.dtype(dtype).name in method.batch_as[2]
+    if as_other:
+        # The batch engine's mapping (Method.batch_as: the fixed base's float32 rows as the
+        # relay with its generator off): one compiled program serves both methods'
+        # replays. The fields the other method computes and this one never does are NaN,
+        # as this method's own step leaves them (tests/test_batch.py checks every field).
+        to, as_settings, _, unset = method.batch_as
+        settings, method = as_settings(settings), _registry.get(to)
     run = _run(traj, settings, jnp.asarray(q7_0, dtype), state0, jnp.asarray(n - 1, jnp.int32),
-                    method=method)
+               method=method)
+    if as_other:
+        run = run._replace(**{f: np.full(np.shape(getattr(run, f)), np.nan, np.dtype(dtype)) for f in unset})
     # Cut on the host and put back (device_put: jnp.asarray of a host array compiles a
     # conversion per shape, and an eager slice of a device array one per length).
     cut = {f: jax.device_put(np.asarray(getattr(run, f))[:n]) for f in run._fields if f != "metrics"}

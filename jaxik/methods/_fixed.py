@@ -38,11 +38,13 @@ def _as_relay(settings):
     """The setting as the relay with its generator off, whose rows are the fixed base's: the
     same probe at q7_0, never a move, a stop only out of reach. The batch engine runs the
     fixed base's float32 rows in the relay's kernel with it (a sweep with both compiles one
-    kernel): there they equal the fixed step's kernel bit for bit, in float64 not in a few
-    rows' last bit (tests/test_batch.py)."""
+    kernel), and ``jaxik.simulate`` its float32 replays on the relay's program: there they
+    equal the fixed step's bit for bit but for J±, which the relay probes and the fixed
+    base leaves NaN; in float64 not in a few rows' last bit (tests/test_batch.py)."""
     off = np.zeros(np.shape(settings.gen.enabled), bool)
     return dataclasses.replace(settings, method="relay", gen=dataclasses.replace(settings.gen, enabled=off))
 
 
 FIXED = Method("fixed", "The fixed base: q7 stays at q7_0 (the seed's section 2 baseline).",
-               init=_init, update=_update, legacy_fusion=FLOAT_DTYPES, batch_as=("relay", _as_relay, ("float32",)))
+               init=_init, update=_update, legacy_fusion=FLOAT_DTYPES,
+               batch_as=("relay", _as_relay, ("float32",), ("J_plus", "J_minus")))
