@@ -248,6 +248,31 @@ def test_float32_engine_agrees_with_float64(batch64):
     assert same[~f].mean() >= 0.7
 
 
+# jaxik.paths._draw.SAMPLE_BUCKET: small batches are sampled padded to a multiple of 16
+# ids, so the replays' 1 and 2·worst rows share one program; a row must not depend on its
+# batch (measured: every family, both dtypes; here seed_like and the seed's path in
+# float32, more in the heavier layer).
+@pytest.mark.parametrize("family,dtype", [("seed_like", "float32"), ("paper", "float32"),
+                                          pytest.param("spline", "float64", marks=pytest.mark.e2e),
+                                          pytest.param("workspace", "float64", marks=pytest.mark.e2e)])
+def test_a_sampled_row_and_its_steps_do_not_depend_on_its_batch(family, dtype):
+    from jaxik.paths import _draw
+
+    ids = np.arange(70)  # beyond SMALL_BATCH: its own shape
+    speed = np.linspace(0.6, 3.0, ids.size)  # fast: most rows end within the run
+    whole = jaxik.sample_paths(family, 4, ids, 120, DT, speed=speed, dtype=dtype)
+    steps = jaxik.row_steps(family, 4, ids, 120, DT, speed, 0.5, dtype)
+    assert whole.r.shape == (70, 120, 3)
+    assert family == "paper" or len(set(steps)) > 10  # the seed's path outlasts the run
+    for sub in ([9], [3, 0, 61], np.arange(5, 22)):  # padded to 16, 16 and 32 ids
+        part = jaxik.sample_paths(family, 4, sub, 120, DT, speed=speed[sub], dtype=dtype)
+        assert part.r.shape == (len(sub), 120, 3)
+        for f in ("t", "r", "a", "b", "s"):
+            assert np.array_equal(np.asarray(getattr(part, f)), np.asarray(getattr(whole, f))[sub]), (f, sub)
+        assert np.array_equal(jaxik.row_steps(family, 4, sub, 120, DT, speed[sub], 0.5, dtype), steps[sub])
+    assert _draw._bucketed(np.arange(3), np.zeros(3))[0].size == _draw.SAMPLE_BUCKET
+
+
 def test_path_i_depends_only_on_seed_and_i():
     one = jaxik.sample_paths("spline", 7, [5], 50, DT)
     many = jaxik.sample_paths("spline", 7, np.arange(8), 50, DT)

@@ -26,6 +26,25 @@ from jaxik.paths._table import PathTable, build_table
 
 # Ids per call of the draw program (the kernel's tile: one call draws one tile's rows).
 DRAW_TILE = 256
+# A call of sample_paths or row_steps with at most SMALL_BATCH ids runs on a multiple of
+# SAMPLE_BUCKET of them (the last id repeated): the recording's replays (1 to 2·worst rows),
+# inspect's and the regret paths' (1 row) then share one program per step count instead of
+# compiling one per count (~0.3 s each). A row's numbers do not depend on the batch it is
+# sampled in (measured: 1, 3, 10 and 16 ids against 40, every family, both dtypes, bit for
+# bit; tests/test_batch.py).
+SAMPLE_BUCKET = 16
+SMALL_BATCH = 64
+
+
+def _bucketed(ids: np.ndarray, speed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``ids`` and their ``speed`` (one per id) padded to a multiple of :data:`SAMPLE_BUCKET`
+    with copies of the last, if there are at most :data:`SMALL_BATCH` ids (a larger batch
+    keeps its own shape, which its sampling outweighs); the caller keeps the first
+    ``ids.size`` rows."""
+    if not 0 < ids.size <= SMALL_BATCH or ids.size % SAMPLE_BUCKET == 0:
+        return ids, speed
+    pad = -ids.size % SAMPLE_BUCKET
+    return np.concatenate([ids, np.repeat(ids[-1:], pad)]), np.concatenate([speed, np.repeat(speed[-1:], pad)])
 
 
 def check_time(steps, dt, dtype_name: str | None = None) -> None:
@@ -63,10 +82,14 @@ def sample_paths(family, seed: int, ids, steps: int, dt: float, speed=Settings.t
     dtype_name = resolve_dtype(dtype)
     check_time(steps, dt, dtype_name)
     ids = np.atleast_1d(check_uint32("ids", ids))
+    run, speed = _bucketed(ids, np.broadcast_to(np.asarray(speed, dtype_name), ids.shape))
     with jax.enable_x64(dtype_name == "float64"):
-        paths = sample_family(family, seed, ids, dtype_name)
-        speed = np.broadcast_to(np.asarray(speed, dtype_name), ids.shape)
-        return sample(paths, steps, dt, speed, family_table(resolve_family(family), steps, dt, dtype_name))
+        paths = sample_family(family, seed, run, dtype_name)
+        traj = sample(paths, steps, dt, speed, family_table(resolve_family(family), steps, dt, dtype_name))
+        if run.size == ids.size:
+            return traj
+        # Cut on the host (an eager slice of a device array compiles once per length).
+        return jax.tree.map(lambda x: jax.device_put(np.asarray(x)[: ids.size]), traj)
 
 
 @functools.lru_cache(maxsize=8)
@@ -165,10 +188,10 @@ def row_steps(family, seed: int, ids, steps: int, dt: float, speed=Settings.tool
     check_time(steps, dt, dtype_name)
     hold = hold_seconds(hold)
     ids = np.atleast_1d(np.asarray(ids))
+    run, speed = _bucketed(ids, np.broadcast_to(np.asarray(speed, dtype_name), ids.shape))
     with jax.enable_x64(dtype_name == "float64"):
-        paths = sample_family(family, seed, ids, dtype_name)
-        speed = np.broadcast_to(np.asarray(speed, dtype_name), ids.shape)
+        paths = sample_family(family, seed, run, dtype_name)
         # hold traced, as in the kernel (a folded constant could round differently).
         table = family_table(resolve_family(family), steps, dt, dtype_name)
         k = _last_steps(int(steps), float(dt))(paths, speed, np.asarray(hold, dtype_name), table)
-        return np.broadcast_to(np.asarray(k), ids.shape) + 1
+        return np.broadcast_to(np.asarray(k)[: ids.size], ids.shape) + 1
