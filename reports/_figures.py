@@ -36,8 +36,8 @@ class FigureOut:
 def _png(fig: Figure) -> bytes:
     """The figure as PNG, byte for byte what ``fig.savefig(format="png", dpi=DPI)`` writes
     (tests/test_reports.py), drawn once: savefig lays a figure out in a first draw that
-    renders nothing, then draws it again, layout included, to render it (~20 % of the
-    report's figure time, benchmarks/README.md)."""
+    renders nothing, then draws it again, layout included, to render it (the main job's
+    report: 3.08 against 3.76 s of CPU, benchmarks/README.md)."""
     fig.set_dpi(DPI)
     canvas = FigureCanvasAgg(fig)
     canvas.draw()
